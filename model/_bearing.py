@@ -1,0 +1,476 @@
+"""Bearing description: rows, materials, mounting (paper §2.2, Table 1, Fig. 1–2).
+
+Coordinates (paper §2.1): Cartesian x (vertical radial), y (horizontal radial), z (bearing axis);
+cylindrical (r, ψ, z) with ψ measured from x. The origin is the inner-ring reference point, here the
+bearing centre between the rows; it is also the reference point of the moments Mx, My.
+
+A row is described in the paper's groove-centre parameterisation (Table 1): the inner and outer groove
+curvature radii r_i, r_o, the radii R_i0, R_o0 of the loci of the groove curvature centres, and their axial
+positions Z_i0, Z_o0 (signed, in bearing coordinates). The catalogue parameterisation (pitch diameter,
+conformities, free contact angle, diametral clearance) converts to it with :func:`row_from_catalogue`.
+
+Axial interference (preload) of a double-row unit is applied, as in the physics notes, by shifting each
+row's inner groove-centre locus axially by ``axial_interference / n_rows`` in the direction that increases
+the overlap of that row (for the back-to-back HBU3: both inner groove centres move toward the bearing
+centre, i.e. the two inner-ring halves are clamped together). A negative interference is axial clearance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+from . import _hertz
+
+
+class ConfigError(ValueError):
+    """A bearing description is invalid; the message names the source and the key."""
+
+
+@dataclass(frozen=True)
+class Material:
+    """Linear elastic material of one bearing body."""
+
+    #: Young's modulus E [Pa].
+    E: float = 206e9
+    #: Poisson's ratio ν [-].
+    nu: float = 0.3
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of balls in the groove-centre parameterisation of the paper's Table 1 (SI units)."""
+
+    #: Row name, e.g. ``"outboard"``.
+    name: str
+    #: Number of balls Z [-].
+    n_balls: int
+    #: Ball diameter D [m].
+    ball_diameter: float
+    #: Inner raceway groove curvature radius r_i [m] (eq. 3).
+    inner_groove_radius: float
+    #: Outer raceway groove curvature radius r_o [m] (eq. 3).
+    outer_groove_radius: float
+    #: Radius R_i0 of the locus of the inner groove curvature centres [m] (eq. 7).
+    inner_groove_center_radius: float
+    #: Radius R_o0 of the locus of the outer groove curvature centres [m] (eq. 9).
+    outer_groove_center_radius: float
+    #: Axial position Z_i0 of the inner groove curvature centres, bearing coordinates [m] (eq. 8).
+    inner_groove_center_z: float
+    #: Axial position Z_o0 of the outer groove curvature centres, bearing coordinates [m].
+    outer_groove_center_z: float
+    #: Azimuth of ball 0 at zero cage angle [rad]; ball n sits at phase + 2πn/Z + cage angle.
+    ball_phase: float = 0.0
+    #: Angle of the inner groove edge (shoulder) from the radial direction, on the loaded side [rad];
+    #: a contact ellipse reaching past it is truncated. Default 80°: shoulder height r(1 − cos 80°) ≈ 0.83 r
+    #: (≈ 0.43 D for the HBU3), an assumption: Table 1 does not give it.
+    inner_groove_edge: float = math.radians(80.0)
+    #: Angle of the outer groove edge (shoulder) from the radial direction, on the loaded side [rad].
+    outer_groove_edge: float = math.radians(80.0)
+
+    @property
+    def A(self) -> float:
+        """Groove-centre distance at first contact A = r_i + r_o − D [m] (eq. 3)."""
+        return self.inner_groove_radius + self.outer_groove_radius - self.ball_diameter
+
+    @property
+    def free_contact_angle(self) -> float:
+        """Contact angle of the unloaded, unshifted geometry, signed as in eq. (5) [rad]."""
+        return math.atan2(
+            self.inner_groove_center_z - self.outer_groove_center_z,
+            self.inner_groove_center_radius - self.outer_groove_center_radius,
+        )
+
+    @property
+    def pitch_diameter(self) -> float:
+        """Pitch diameter d_m [m]: twice the radius of the ball-centre locus of the unloaded geometry."""
+        alpha = self.free_contact_angle
+        return 2.0 * (self.inner_groove_center_radius - (self.inner_groove_radius - self.ball_diameter / 2) * math.cos(alpha))
+
+    @property
+    def inner_conformity(self) -> float:
+        """f_i = r_i / D [-]."""
+        return self.inner_groove_radius / self.ball_diameter
+
+    @property
+    def outer_conformity(self) -> float:
+        """f_o = r_o / D [-]."""
+        return self.outer_groove_radius / self.ball_diameter
+
+
+@dataclass(frozen=True)
+class Bearing:
+    """A ball bearing with one or more rows, its materials and its mounting."""
+
+    #: Name, e.g. ``"HBU3"``.
+    name: str
+    #: The rows of balls.
+    rows: tuple[Row, ...]
+    #: Inner ring material.
+    inner_material: Material = field(default_factory=Material)
+    #: Outer ring material.
+    outer_material: Material = field(default_factory=Material)
+    #: Ball material.
+    ball_material: Material = field(default_factory=Material)
+    #: Total axial interference of the mounted unit [m] (> 0 preload, < 0 axial clearance), split
+    #: equally over the rows as an axial shift of each inner groove-centre locus toward more overlap.
+    axial_interference: float = 0.0
+    #: Hertz solution used for K_n: ``"exact"`` (elliptic integrals) or ``"hamrock-brewe"``.
+    hertz: str = "exact"
+    #: Static limit of the maximum Hertz contact pressure [Pa] (ISO 76: 4.2 GPa for ball bearings).
+    static_pressure_limit: float = 4.2e9
+
+    def __post_init__(self):
+        validate(self)
+
+    @property
+    def n_balls(self) -> int:
+        """Total number of balls over all rows."""
+        return sum(r.n_balls for r in self.rows)
+
+    def replace(self, **changes) -> "Bearing":
+        """A copy with fields changed (``dataclasses.replace``)."""
+        return replace(self, **changes)
+
+
+def preload_shift(bearing: Bearing, row: Row) -> float:
+    """Signed axial shift of the row's inner groove centres due to the axial interference [m]."""
+    if bearing.axial_interference == 0.0:
+        return 0.0
+    dz = row.inner_groove_center_z - row.outer_groove_center_z
+    sign = math.copysign(1.0, dz) if dz != 0.0 else 0.0
+    return sign * bearing.axial_interference / len(bearing.rows)
+
+
+def row_from_catalogue(
+    name: str,
+    n_balls: int,
+    ball_diameter: float,
+    pitch_diameter: float,
+    inner_conformity: float,
+    outer_conformity: float,
+    contact_angle: float = 0.0,
+    diametral_clearance: float = 0.0,
+    z: float = 0.0,
+    ball_phase: float = 0.0,
+    **edges: float,
+) -> Row:
+    """Row from catalogue data: d_m, f_i, f_o, free contact angle α0 (signed), diametral clearance P_d.
+
+    The ball centre sits at radius d_m/2 and axial position ``z``; the contact normal of the unloaded
+    row is n = (cos α0, sin α0) in (r, z). The groove centres lie on that line (physics notes: order
+    inner contact point, outer-groove centre, ball centre, inner-groove centre, outer contact point)::
+
+        P_i = ball + (r_i − D/2) n,   P_o = ball + (D/2 − r_o) n   ⇒   |P_i − P_o| = A
+
+    and the diametral clearance reduces the groove-centre distance to ``A − P_d/2`` by moving the outer
+    groove centre outward along n (P_d < 0 is a radial interference).
+    """
+    D = ball_diameter
+    r_i, r_o = inner_conformity * D, outer_conformity * D
+    ca, sa = math.cos(contact_angle), math.sin(contact_angle)
+    rb = pitch_diameter / 2.0
+    Ri, Zi = rb + (r_i - D / 2) * ca, z + (r_i - D / 2) * sa
+    Ro, Zo = rb + (D / 2 - r_o) * ca, z + (D / 2 - r_o) * sa
+    Ro += diametral_clearance / 2.0 * ca
+    Zo += diametral_clearance / 2.0 * sa
+    return Row(name, int(n_balls), D, r_i, r_o, Ri, Ro, Zi, Zo, ball_phase, **edges)
+
+
+def hbu3() -> Bearing:
+    """The HBU3 wheel-bearing unit of the paper's Table 1 (built-in default).
+
+    2 × 15 balls of 12.70 mm, r_i = 6.59 mm, r_o = 6.73 mm, R_i0 = 33.19 mm, R_o0 = 32.69 mm,
+    Z_i0 = ±8.44 mm, Z_o0 = ±8.81 mm (outboard row at +z, inboard at −z; back-to-back), steel
+    E = 206 GPa, ν = 0.3, and 30 µm axial interference applied as 15 µm per row (module docstring):
+    operating contact angle 37.6° and 404 N per ball of preload at zero load.
+    """
+    common = dict(
+        n_balls=15, ball_diameter=12.70e-3, inner_groove_radius=6.59e-3,
+        outer_groove_radius=6.73e-3, inner_groove_center_radius=33.19e-3,
+        outer_groove_center_radius=32.69e-3,
+    )
+    rows = (
+        Row("outboard", inner_groove_center_z=8.44e-3, outer_groove_center_z=8.81e-3, **common),
+        Row("inboard", inner_groove_center_z=-8.44e-3, outer_groove_center_z=-8.81e-3, **common),
+    )
+    return Bearing("HBU3", rows, axial_interference=30e-6)
+
+
+# --------------------------------------------------------------------------------------------------
+# Validation and the dictionary (TOML) form
+# --------------------------------------------------------------------------------------------------
+
+def validate(b: Bearing, source: str = "bearing") -> None:
+    """Raise :class:`ConfigError` naming the offending key if ``b`` is not a usable bearing."""
+    if not b.rows:
+        raise ConfigError(f"{source}: rows: at least one row is required")
+    for key, mat in (("materials.inner_ring", b.inner_material),
+                     ("materials.outer_ring", b.outer_material), ("materials.ball", b.ball_material)):
+        if not (mat.E > 0 and math.isfinite(mat.E)):
+            raise ConfigError(f"{source}: {key}.E: Young's modulus must be > 0 Pa (got {mat.E})")
+        if not -1.0 < mat.nu < 0.5:
+            raise ConfigError(f"{source}: {key}.nu: Poisson's ratio must be in (-1, 0.5) (got {mat.nu})")
+    if b.hertz not in ("exact", "hamrock-brewe"):
+        raise ConfigError(f"{source}: hertz: must be 'exact' or 'hamrock-brewe' (got {b.hertz!r})")
+    if not b.static_pressure_limit > 0:
+        raise ConfigError(f"{source}: static_pressure_limit: must be > 0 Pa (got {b.static_pressure_limit})")
+    names = [r.name for r in b.rows]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"{source}: rows: row names must be unique (got {names})")
+    for i, r in enumerate(b.rows):
+        where = f"{source}: rows[{i}]"
+        if not (isinstance(r.n_balls, int) and r.n_balls >= 3):
+            raise ConfigError(f"{where}.n_balls: must be an integer >= 3 (got {r.n_balls!r})")
+        for key in ("ball_diameter", "inner_groove_radius", "outer_groove_radius",
+                    "inner_groove_center_radius", "outer_groove_center_radius"):
+            v = getattr(r, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"{where}.{key}: must be a positive length in metres (got {v!r})")
+        for key in ("inner_groove_center_z", "outer_groove_center_z", "ball_phase"):
+            v = getattr(r, key)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ConfigError(f"{where}.{key}: must be a finite number (got {v!r})")
+        for key in ("inner_groove_radius", "outer_groove_radius"):
+            v = getattr(r, key)
+            if v <= r.ball_diameter / 2:
+                raise ConfigError(
+                    f"{where}.{key}: groove radius {v} m is not larger than the ball radius "
+                    f"{r.ball_diameter / 2} m (conformity must be > 0.5)")
+        for key in ("inner_groove_edge", "outer_groove_edge"):
+            v = getattr(r, key)
+            if not 0 < v <= math.pi / 2:
+                raise ConfigError(f"{where}.{key}: must be in (0, 90] degrees (got {math.degrees(v)} deg)")
+        if r.pitch_diameter <= r.ball_diameter:
+            raise ConfigError(f"{where}: pitch diameter {r.pitch_diameter} m must exceed the ball diameter")
+        gap = math.hypot(r.inner_groove_center_radius - r.outer_groove_center_radius,
+                         r.inner_groove_center_z - r.outer_groove_center_z)
+        if gap > 2 * r.A + 1e-3 * r.ball_diameter:
+            raise ConfigError(
+                f"{where}: groove centres are {gap:.6g} m apart, far beyond first contact at A = "
+                f"{r.A:.6g} m: the row would never carry load (check the groove-centre keys)")
+    if len(b.rows) == 1 and b.axial_interference != 0.0:
+        r = b.rows[0]
+        if r.inner_groove_center_z == r.outer_groove_center_z:
+            raise ConfigError(f"{source}: axial_interference: a single deep-groove row has no axial preload direction")
+
+
+_UNITS_DOC = "lengths in metres, angles in degrees (keys ending in _deg), moduli in pascals"
+
+_TOP_KEYS = {"name", "axial_interference", "hertz", "static_pressure_limit", "materials", "rows"}
+_MATERIAL_KEYS = {"inner_ring", "outer_ring", "ball"}
+_GROOVE_KEYS = {
+    "name", "n_balls", "ball_diameter", "inner_groove_radius", "outer_groove_radius",
+    "inner_groove_center_radius", "outer_groove_center_radius", "inner_groove_center_z",
+    "outer_groove_center_z", "ball_phase_deg", "inner_groove_edge_deg", "outer_groove_edge_deg",
+}
+_CATALOGUE_KEYS = {
+    "name", "n_balls", "ball_diameter", "pitch_diameter", "inner_conformity", "outer_conformity",
+    "contact_angle_deg", "diametral_clearance", "z", "ball_phase_deg", "inner_groove_edge_deg",
+    "outer_groove_edge_deg",
+}
+
+
+def _num(d: Mapping[str, Any], key: str, where: str, default=None):
+    if key not in d:
+        if default is None:
+            raise ConfigError(f"{where}.{key}: missing (units: {_UNITS_DOC})")
+        return default
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ConfigError(f"{where}.{key}: must be a finite number (got {v!r})")
+    return float(v)
+
+
+def _check_keys(d: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    unknown = sorted(set(d) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(allowed))}")
+
+
+def bearing_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Bearing:
+    """Build and validate a :class:`Bearing` from its dictionary (TOML) form; see docs/bearing-config.md.
+
+    ``source`` (usually the file name) starts every error message, followed by the key path.
+    Each row is given either in the groove-centre form of Table 1 or in the catalogue form
+    (``pitch_diameter``, ``inner_conformity``, ``outer_conformity``, ``contact_angle_deg``,
+    ``diametral_clearance``, ``z``); mixing the two is an error.
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: expected a table at the top level")
+    _check_keys(data, _TOP_KEYS, source)
+    mats = data.get("materials", {})
+    if not isinstance(mats, Mapping):
+        raise ConfigError(f"{source}: materials: expected a table")
+    _check_keys(mats, _MATERIAL_KEYS, f"{source}: materials")
+    materials = {}
+    for key in _MATERIAL_KEYS:
+        m = mats.get(key, {})
+        where = f"{source}: materials.{key}"
+        if not isinstance(m, Mapping):
+            raise ConfigError(f"{where}: expected a table with E and nu")
+        _check_keys(m, {"E", "nu"}, where)
+        materials[key] = Material(_num(m, "E", where, 206e9), _num(m, "nu", where, 0.3))
+    rows_in = data.get("rows")
+    if not isinstance(rows_in, list) or not rows_in:
+        raise ConfigError(f"{source}: rows: at least one [[rows]] table is required")
+    rows = []
+    for i, r in enumerate(rows_in):
+        where = f"{source}: rows[{i}]"
+        if not isinstance(r, Mapping):
+            raise ConfigError(f"{where}: expected a table")
+        name = r.get("name", f"row{i}")
+        if not isinstance(name, str) or not name:
+            raise ConfigError(f"{where}.name: must be a non-empty string")
+        nb = r.get("n_balls")
+        if isinstance(nb, bool) or not isinstance(nb, int):
+            raise ConfigError(f"{where}.n_balls: must be an integer (got {nb!r})")
+        edges = {}
+        for k in ("inner_groove_edge", "outer_groove_edge"):
+            if k + "_deg" in r:
+                edges[k] = math.radians(_num(r, k + "_deg", where))
+        phase = math.radians(_num(r, "ball_phase_deg", where, 0.0))
+        catalogue = "pitch_diameter" in r or "inner_conformity" in r or "outer_conformity" in r
+        if catalogue:
+            _check_keys(r, _CATALOGUE_KEYS, where + " (catalogue form)")
+            for k in ("inner_conformity", "outer_conformity"):
+                f = _num(r, k, where)
+                if f <= 0.5:
+                    raise ConfigError(f"{where}.{k}: conformity r/D must be > 0.5 (got {f})")
+            D = _num(r, "ball_diameter", where)
+            dm = _num(r, "pitch_diameter", where)
+            for k, v in (("ball_diameter", D), ("pitch_diameter", dm)):
+                if v <= 0:
+                    raise ConfigError(f"{where}.{k}: must be a positive length in metres (got {v})")
+            row = row_from_catalogue(
+                name, nb, D, dm, _num(r, "inner_conformity", where), _num(r, "outer_conformity", where),
+                math.radians(_num(r, "contact_angle_deg", where, 0.0)),
+                _num(r, "diametral_clearance", where, 0.0), _num(r, "z", where, 0.0), phase, **edges)
+        else:
+            _check_keys(r, _GROOVE_KEYS, where)
+            vals = {k: _num(r, k, where) for k in (
+                "ball_diameter", "inner_groove_radius", "outer_groove_radius",
+                "inner_groove_center_radius", "outer_groove_center_radius",
+                "inner_groove_center_z", "outer_groove_center_z")}
+            row = Row(name, nb, ball_phase=phase, **vals, **edges)
+        rows.append(row)
+    hertz = data.get("hertz", "exact")
+    name = data.get("name", "bearing")
+    if not isinstance(name, str):
+        raise ConfigError(f"{source}: name: must be a string")
+    try:
+        b = Bearing(
+            name=name, rows=tuple(rows), inner_material=materials["inner_ring"],
+            outer_material=materials["outer_ring"], ball_material=materials["ball"],
+            axial_interference=_num(data, "axial_interference", source, 0.0), hertz=hertz,
+            static_pressure_limit=_num(data, "static_pressure_limit", source, 4.2e9),
+        )
+    except ConfigError as e:  # re-label "bearing: ..." with the source
+        raise ConfigError(source + str(e)[len("bearing"):]) from None
+    return b
+
+
+def bearing_to_dict(b: Bearing) -> dict[str, Any]:
+    """The dictionary (TOML) form of ``b`` in the groove-centre parameterisation (inverse of
+    :func:`bearing_from_dict` up to round-off of the degree conversion)."""
+    rows = []
+    for r in b.rows:
+        rows.append({
+            "name": r.name, "n_balls": r.n_balls, "ball_diameter": r.ball_diameter,
+            "inner_groove_radius": r.inner_groove_radius, "outer_groove_radius": r.outer_groove_radius,
+            "inner_groove_center_radius": r.inner_groove_center_radius,
+            "outer_groove_center_radius": r.outer_groove_center_radius,
+            "inner_groove_center_z": r.inner_groove_center_z,
+            "outer_groove_center_z": r.outer_groove_center_z,
+            "ball_phase_deg": math.degrees(r.ball_phase),
+            "inner_groove_edge_deg": math.degrees(r.inner_groove_edge),
+            "outer_groove_edge_deg": math.degrees(r.outer_groove_edge),
+        })
+    mat = lambda m: {"E": m.E, "nu": m.nu}  # noqa: E731
+    return {
+        "name": b.name, "axial_interference": b.axial_interference, "hertz": b.hertz,
+        "static_pressure_limit": b.static_pressure_limit,
+        "materials": {"inner_ring": mat(b.inner_material), "outer_ring": mat(b.outer_material),
+                      "ball": mat(b.ball_material)},
+        "rows": rows,
+    }
+
+
+# --------------------------------------------------------------------------------------------------
+# Flattened per-ball arrays used by the vectorised model
+# --------------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class BallSet:
+    """Per-ball constants of a bearing, flattened over rows (ball axis of length N = Σ Z_row).
+
+    Built once by :func:`ball_set`; every array has shape ``(N,)`` and SI units.
+    """
+
+    #: The bearing these constants belong to.
+    bearing: Bearing
+    #: Row index of each ball [-].
+    row: np.ndarray
+    #: Azimuth of each ball at zero cage angle, phase + 2πn/Z [rad].
+    azimuth0: np.ndarray
+    #: R_i0 [m].
+    R_i: np.ndarray
+    #: Z_i0 including the preload shift [m].
+    z_i: np.ndarray
+    #: R_o0 [m].
+    R_o: np.ndarray
+    #: Z_o0 [m].
+    z_o: np.ndarray
+    #: Groove-centre distance at first contact A (eq. 3) [m].
+    A: np.ndarray
+    #: Load-deflection factor K_n of inner and outer contact in series (eq. 1) [N/m^1.5].
+    K_n: np.ndarray
+    #: Row start offsets into the ball axis, length n_rows + 1.
+    offsets: tuple[int, ...]
+    #: Hertz constants of the inner contact, per row.
+    inner_contact: tuple[_hertz.Contact, ...]
+    #: Hertz constants of the outer contact, per row.
+    outer_contact: tuple[_hertz.Contact, ...]
+
+    @property
+    def n(self) -> int:
+        """Number of balls N."""
+        return self.row.size
+
+    def split(self, x: np.ndarray) -> list[np.ndarray]:
+        """Split an array ``(..., N)`` into per-row arrays ``(..., Z_row)``."""
+        return [x[..., a:b] for a, b in zip(self.offsets[:-1], self.offsets[1:])]
+
+
+def ball_set(bearing: Bearing) -> BallSet:
+    """Flatten the per-ball constants of ``bearing`` (Hertz constants at the free contact angle)."""
+    rows = bearing.rows
+    az, rowi, Ri, zi, Ro, zo, A, Kn = ([] for _ in range(8))
+    inner, outer, offsets = [], [], [0]
+    for k, r in enumerate(rows):
+        n = np.arange(r.n_balls)
+        az.append(r.ball_phase + 2 * np.pi * n / r.n_balls)
+        rowi.append(np.full(r.n_balls, k))
+        shift = preload_shift(bearing, r)
+        Ri.append(np.full(r.n_balls, r.inner_groove_center_radius))
+        zi.append(np.full(r.n_balls, r.inner_groove_center_z + shift))
+        Ro.append(np.full(r.n_balls, r.outer_groove_center_radius))
+        zo.append(np.full(r.n_balls, r.outer_groove_center_z))
+        A.append(np.full(r.n_balls, r.A))
+        gamma = r.ball_diameter * math.cos(r.free_contact_angle) / r.pitch_diameter
+        ci = _hertz.contact(r.ball_diameter, r.inner_conformity, gamma, True,
+                            bearing.ball_material.E, bearing.ball_material.nu,
+                            bearing.inner_material.E, bearing.inner_material.nu, bearing.hertz)
+        co = _hertz.contact(r.ball_diameter, r.outer_conformity, gamma, False,
+                            bearing.ball_material.E, bearing.ball_material.nu,
+                            bearing.outer_material.E, bearing.outer_material.nu, bearing.hertz)
+        inner.append(ci)
+        outer.append(co)
+        Kn.append(np.full(r.n_balls, _hertz.series(ci.K, co.K)))
+        offsets.append(offsets[-1] + r.n_balls)
+    cat = np.concatenate
+    return BallSet(bearing, cat(rowi), cat(az), cat(Ri), cat(zi), cat(Ro), cat(zo), cat(A), cat(Kn),
+                   tuple(offsets), tuple(inner), tuple(outer))

@@ -1,0 +1,171 @@
+"""Loads to displacement: damped Newton solve of the bearing equilibrium (inverse of eq. 12).
+
+Solves ``F(δ_D) = F_ext`` for the inner-ring displacement δ_D, where F is the bearing-load function of
+the rigid (eqs. 1–12) or flexible (eqs. 9, 13, 19) model, using its analytic Jacobian (the bearing
+stiffness). The unknowns are scaled (translations in µm, rotations in µm per reference radius) and so are
+the residuals (forces in N, moments per reference radius), so one tolerance serves all five equations.
+
+Damping: each Newton step is halved until the scaled residual norm decreases (Armijo backtracking);
+where the stiffness is singular or nearly so (an unloaded bearing, a bearing with clearance, a row
+lifting off) a Levenberg–Marquardt term ``λ diag(K)`` is added. Everything is batched over the leading
+axes of ``F_ext``; each problem converges and stops on its own.
+
+Reduced DOF sets (documented in docs/model.md): the ``free`` mask fixes DOFs at zero. By default a
+single-row bearing has its tilts fixed (a single row is not a moment bearing in this model) and a single
+deep-groove row (zero contact angle) also has δz fixed unless an axial load is asked for; a nonzero
+load on a fixed DOF is an error, never a silent wrong answer.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+
+from ._bearing import BallSet
+
+
+class EquilibriumError(RuntimeError):
+    """The bearing cannot reach equilibrium under the requested loads."""
+
+
+class Solution(NamedTuple):
+    """Result of an inverse solve (leading axes as the loads)."""
+
+    #: Displacement δ_D (δx, δy, δz, γx, γy), (..., 5) [m, rad].
+    displacement: np.ndarray
+    #: Loads reproduced by the model at the solution, (..., 5) [N, N m].
+    loads: np.ndarray
+    #: Residual loads − requested loads, (..., 5) [N, N m].
+    residual: np.ndarray
+    #: Newton iterations used, (...) [-].
+    iterations: np.ndarray
+    #: Converged to the tolerance, (...) [bool].
+    converged: np.ndarray
+
+
+def default_free(balls: BallSet, loads) -> np.ndarray:
+    """The default free-DOF mask (5,) for ``loads`` (…, 5); see the module docstring."""
+    b = balls.bearing
+    free = np.ones(5, dtype=bool)
+    loads = np.asarray(loads, dtype=float)
+    if len(b.rows) == 1:
+        free[3:] = False
+        r = b.rows[0]
+        if r.inner_groove_center_z == r.outer_groove_center_z and b.axial_interference == 0.0:
+            if not np.any(loads[..., 2] != 0.0):
+                free[2] = False
+    return free
+
+
+def reference_radius(balls: BallSet) -> float:
+    """Pitch radius used to scale rotations and moments [m]."""
+    return float(np.mean([r.pitch_diameter for r in balls.bearing.rows]) / 2.0)
+
+
+def solve(
+    evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    loads,
+    *,
+    radius: float,
+    free=None,
+    x0=None,
+    rtol: float = 1e-11,
+    atol: float = 1e-9,
+    max_iter: int = 100,
+    names=("Fx", "Fy", "Fz", "Mx", "My"),
+) -> Solution:
+    """Damped Newton solve of ``evaluate(δ)[0] = loads``.
+
+    Parameters
+    ----------
+    evaluate : δ (..., 5) → (loads (..., 5) [N, N m], stiffness (..., 5, 5)).
+    loads : requested external loads (..., 5) [N, N, N, N m, N m].
+    radius : reference radius for scaling rotations and moments [m].
+    free : (5,) bool mask of the free DOFs (others stay at x0, default zero).
+    x0 : starting displacement (..., 5) [m, rad]; default zero displacement.
+    rtol, atol : convergence when |residual|_scaled <= rtol |loads|_scaled + atol [N].
+    max_iter : Newton iterations at most.
+    """
+    F = np.asarray(loads, dtype=float)
+    batch = F.shape[:-1]
+    free = np.ones(5, bool) if free is None else np.asarray(free, bool)
+    if np.any(F[..., ~free] != 0.0):
+        bad = [names[i] for i in np.flatnonzero(~free) if np.any(F[..., i] != 0.0)]
+        raise EquilibriumError(
+            f"loads {', '.join(bad)} act on DOFs this bearing cannot carry in this model "
+            "(fixed in the reduced DOF set)")
+    ls = np.array([1e-6, 1e-6, 1e-6, 1e-6 / radius, 1e-6 / radius])  # displacement unit
+    fs = np.array([1.0, 1.0, 1.0, radius, radius])  # load unit [N]
+    x = np.zeros(batch + (5,)) if x0 is None else np.array(np.broadcast_to(x0, batch + (5,)), dtype=float)
+    fi = np.flatnonzero(free)
+
+    def resid(xx):
+        out, K = evaluate(xx)
+        return out, K, ((out - F) / fs)[..., fi]
+
+    out, K, r = resid(x)
+    tol = rtol * np.linalg.norm(F / fs, axis=-1) + atol
+    norm = np.linalg.norm(r, axis=-1)
+    it = np.zeros(batch, dtype=int)
+    done = norm <= tol
+    lam = np.zeros(batch)
+    for _ in range(max_iter):
+        if np.all(done):
+            break
+        Ks = (K / fs[:, None] * ls[None, :])[..., fi[:, None], fi[None, :]]
+        diag = np.abs(np.diagonal(Ks, axis1=-2, axis2=-1))
+        dmax = np.max(diag, axis=-1, keepdims=True)
+        # Levenberg–Marquardt regularisation where the stiffness is (nearly) singular.
+        cond_guard = 1e-10 * np.maximum(dmax, 1e-30)
+        reg = np.maximum(lam[..., None] * diag, cond_guard) + np.where(dmax > 0, 0.0, 1.0)
+        A = Ks + reg[..., None] * np.eye(len(fi))
+        step = -np.linalg.solve(A, r[..., None])[..., 0]
+        # Limit a step to 50 µm (scaled units) so a start at zero load cannot jump through the bearing.
+        smax = np.max(np.abs(step), axis=-1, keepdims=True)
+        step = step * np.minimum(1.0, 50.0 / np.maximum(smax, 1e-300))
+        t = np.ones(batch)
+        accepted = done.copy()
+        x_new = x.copy()
+        for _ls in range(30):
+            trial = x.copy()
+            trial[..., fi] = x[..., fi] + (t[..., None] * step) * ls[fi]
+            o2, K2, r2 = resid(trial)
+            n2 = np.linalg.norm(r2, axis=-1)
+            ok = ~accepted & np.isfinite(n2) & (n2 <= (1.0 - 1e-4 * t) * norm)
+            x_new[ok] = trial[ok]
+            out[ok], K[ok], r[ok] = o2[ok], K2[ok], r2[ok]
+            norm = np.where(ok, n2, norm)
+            accepted |= ok
+            if np.all(accepted):
+                break
+            t = np.where(accepted, t, 0.5 * t)
+        stalled = ~accepted
+        lam = np.where(stalled, np.maximum(10.0 * lam, 1e-6), 0.3 * lam)
+        x = x_new
+        it = it + (~done)
+        done = done | (norm <= tol)
+        if np.all(done | (lam > 1e8)):
+            break
+    out, K = evaluate(x)
+    res = out - F
+    norm = np.linalg.norm((res / fs)[..., fi], axis=-1)
+    return Solution(x, out, res, it, norm <= tol)
+
+
+def raise_unconverged(sol: Solution, loads) -> None:
+    """Raise :class:`EquilibriumError` naming the worst unconverged load case of ``sol``."""
+    bad = ~np.asarray(sol.converged)
+    if not np.any(bad):
+        return
+    F = np.asarray(loads, dtype=float)
+    res = np.broadcast_to(sol.residual, np.broadcast_shapes(F.shape, sol.residual.shape))
+    idx = np.unravel_index(np.argmax(np.where(bad, np.abs(res).max(axis=-1), -1.0)), bad.shape)
+    f = np.broadcast_to(F, res.shape)[idx]
+    r = res[idx]
+    names = ("Fx", "Fy", "Fz", "Mx", "My")
+    raise EquilibriumError(
+        f"no equilibrium found for loads ({', '.join(f'{n}={v:g}' for n, v in zip(names, f))}) "
+        f"after {int(np.asarray(sol.iterations)[idx])} iterations: residual "
+        f"({', '.join(f'{n}={v:.3g}' for n, v in zip(names, r))}); the bearing cannot carry this load "
+        f"(e.g. an axial load against the only row, or a moment on a single row)")

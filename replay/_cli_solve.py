@@ -1,0 +1,168 @@
+"""``flexbearing solve``: bearing loads to inner-ring displacement, element loads and contact angles."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+
+import numpy as np
+
+from flexbearing.model import (
+    DISPLACEMENT_NAMES,
+    LOAD_NAMES,
+    EquilibriumError,
+    ball_set,
+    ball_state,
+    capacity,
+    solve_rigid,
+)
+
+from ._config import load_bearing
+
+_FORCE_UNITS = {"": 1.0, "n": 1.0, "kn": 1e3}
+_MOMENT_UNITS = {"": 1.0, "nm": 1.0, "n*m": 1.0, "n.m": 1.0, "knm": 1e3, "kn*m": 1e3, "kn.m": 1e3}
+_LOAD_RE = re.compile(r"^\s*([A-Za-z]{2})\s*=\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z*.]*)\s*$")
+
+
+def parse_load(text: str) -> tuple[str, float]:
+    """Parse one ``--load NAME=VALUE[unit]`` into (name, SI value).
+
+    NAME is Fx, Fy, Fz [N] or Mx, My [N m]; an optional unit is N or kN for forces, Nm or kNm for moments.
+    """
+    m = _LOAD_RE.match(text)
+    if not m:
+        raise ValueError(
+            f"--load {text!r}: expected NAME=VALUE, e.g. Fx=5000 or Mx=0.9kNm, "
+            f"with NAME one of {', '.join(LOAD_NAMES)}")
+    name, value, unit = m.group(1), float(m.group(2)), m.group(3).lower()
+    canon = {n.lower(): n for n in LOAD_NAMES}
+    if name.lower() not in canon:
+        raise ValueError(f"--load {text!r}: unknown load {name!r}; use one of {', '.join(LOAD_NAMES)}")
+    name = canon[name.lower()]
+    units = _FORCE_UNITS if name.startswith("F") else _MOMENT_UNITS
+    if unit not in units:
+        raise ValueError(
+            f"--load {text!r}: unit {m.group(3)!r} does not fit {name}; "
+            f"use {'N or kN' if name.startswith('F') else 'Nm or kNm'} (or none for SI)")
+    value *= units[unit]
+    if not math.isfinite(value):
+        raise ValueError(f"--load {text!r}: value must be finite")
+    return name, value
+
+
+def loads_vector(items: list[str]) -> np.ndarray:
+    """The (5,) load vector [N, N m] from repeated ``--load`` arguments (a load given twice is an error)."""
+    F = np.zeros(5)
+    seen = set()
+    for text in items:
+        name, value = parse_load(text)
+        if name in seen:
+            raise ValueError(f"--load {name} given more than once")
+        seen.add(name)
+        F[LOAD_NAMES.index(name)] = value
+    return F
+
+
+def solve_report(bearing, loads: np.ndarray) -> dict:
+    """Solve and collect the result in the JSON schema of docs/cli.md (SI units)."""
+    balls = ball_set(bearing)
+    sol = solve_rigid(balls, loads)
+    state = ball_state(balls, sol.displacement)
+    cap = capacity(balls, state)
+    notes = []
+    if not bool(sol.converged):
+        notes.append("no equilibrium found: the Newton solve did not converge")
+    if cap.max_pressure > bearing.static_pressure_limit:
+        notes.append(
+            f"maximum contact pressure {cap.max_pressure / 1e9:.2f} GPa exceeds the static limit "
+            f"{bearing.static_pressure_limit / 1e9:.2f} GPa (ISO 76)")
+    if bool(cap.truncated.any()):
+        notes.append("a contact ellipse is truncated by the groove edge")
+    rows = []
+    for k, row in enumerate(bearing.rows):
+        sl = slice(balls.offsets[k], balls.offsets[k + 1])
+        rows.append({
+            "name": row.name,
+            "azimuth": state.azimuth[sl].tolist(),
+            "Q": state.Q[sl].tolist(),
+            "alpha": state.alpha[sl].tolist(),
+        })
+    return {
+        "bearing": bearing.name,
+        "model": "rigid",
+        "shapes": 0,
+        "requested": dict(zip(LOAD_NAMES, map(float, loads))),
+        "displacement": dict(zip(DISPLACEMENT_NAMES, map(float, sol.displacement))),
+        "loads": dict(zip(LOAD_NAMES, map(float, state.loads))),
+        "residual": dict(zip(LOAD_NAMES, map(float, sol.residual))),
+        "rows": rows,
+        "max_contact_pressure": float(cap.max_pressure),
+        "truncated": bool(cap.truncated.any()),
+        "within_capacity": bool(cap.ok) and bool(sol.converged),
+        "capacity_notes": notes,
+        "iterations": int(sol.iterations),
+        "converged": bool(sol.converged),
+    }
+
+
+def format_report(rep: dict) -> str:
+    """A readable table of a :func:`solve_report` result (engineering units)."""
+    d, L, req = rep["displacement"], rep["loads"], rep["requested"]
+    out = [f"{rep['bearing']}  {rep['model']} model  "
+           f"{'converged' if rep['converged'] else 'NOT converged'} in {rep['iterations']} iterations"]
+    out.append("")
+    out.append("displacement   dx {:9.3f} µm  dy {:9.3f} µm  dz {:9.3f} µm  gx {:9.4f} mrad  gy {:9.4f} mrad".format(
+        d["dx"] * 1e6, d["dy"] * 1e6, d["dz"] * 1e6, d["gx"] * 1e3, d["gy"] * 1e3))
+    out.append("")
+    out.append(f"{'load':6s} {'requested':>12s} {'at solution':>12s} {'residual':>11s}")
+    for n in LOAD_NAMES:
+        unit = "N" if n.startswith("F") else "N m"
+        out.append(f"{n:6s} {req[n]:12.3f} {L[n]:12.3f} {rep['residual'][n]:11.2e}  {unit}")
+    for row in rep["rows"]:
+        out.append("")
+        out.append(f"row {row['name']}: ball azimuth [deg], element load Q [N], contact angle [deg]")
+        for psi, q, a in zip(row["azimuth"], row["Q"], row["alpha"]):
+            psi_deg = (math.degrees(psi) + 180.0) % 360.0 - 180.0
+            out.append(f"  {psi_deg:8.2f} {q:10.1f} {math.degrees(a):8.3f}")
+        out.append(f"  peak Q {max(row['Q']):.1f} N")
+    out.append("")
+    out.append(f"max contact pressure {rep['max_contact_pressure'] / 1e9:.3f} GPa; "
+               f"ellipse truncated: {'yes' if rep['truncated'] else 'no'}")
+    if rep["capacity_notes"]:
+        out.append("WARNING: the load exceeds the bearing's capacity: " + "; ".join(rep["capacity_notes"]))
+    else:
+        out.append("within the bearing's static capacity")
+    return "\n".join(out)
+
+
+def run(args: argparse.Namespace) -> int:
+    bearing = load_bearing(args.bearing)
+    loads = loads_vector(args.load or [])
+    try:
+        rep = solve_report(bearing, loads)
+    except EquilibriumError as e:
+        raise ValueError(str(e)) from None
+    if args.json:
+        print(json.dumps(rep, indent=2))
+    else:
+        print(format_report(rep))
+    return 0 if rep["converged"] else 3
+
+
+def add_subcommand(sub) -> None:
+    p = sub.add_parser(
+        "solve",
+        help="solve bearing loads for the inner-ring displacement and the element loads",
+        description="Solve the bearing equilibrium for the given loads (zero where not given) and "
+        "print the displacement, the loads reproduced at the solution, the element loads and contact "
+        "angles per row, and the capacity check. Moments are about the bearing centre between the rows; "
+        "rotations and moments follow the right-hand rule.",
+    )
+    p.add_argument("--load", action="append", metavar="NAME=VALUE",
+                   help="a bearing load, e.g. Fx=5000 (N), Fz=-2kN, Mx=900 (N m), My=0.9kNm; repeatable")
+    p.add_argument("--bearing", metavar="FILE.toml", help="bearing description (docs/bearing-config.md); "
+                   "default: the built-in HBU3 of the paper's Table 1")
+    p.add_argument("--json", action="store_true", help="print one JSON object in SI units (docs/cli.md)")
+    p.set_defaults(handler=run)
