@@ -63,6 +63,95 @@ def reference_radius(balls: BallSet) -> float:
     return float(np.mean([r.pitch_diameter for r in balls.bearing.rows]) / 2.0)
 
 
+def newton(
+    fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+    x0,
+    *,
+    x_unit,
+    r_unit,
+    tol,
+    free=None,
+    max_iter: int = 100,
+    max_step: float = 50.0,
+):
+    """Batched damped Newton solve of ``fun(x)[0] = 0``.
+
+    ``fun`` maps x (..., n) to the residual (..., n) and its Jacobian (..., n, n) in physical units;
+    ``x_unit`` (n,) and ``r_unit`` (n,) scale unknowns and residuals to comparable numbers; ``tol`` (...)
+    bounds the scaled residual norm. Returns ``(x, r, J, iterations, converged)``. Each step is limited to
+    ``max_step`` scaled units and backtracked until the scaled residual norm decreases; a
+    Levenberg–Marquardt term is added where the Jacobian is (nearly) singular.
+    """
+    x = np.array(x0, dtype=float)
+    batch = x.shape[:-1]
+    n = x.shape[-1]
+    free = np.ones(n, bool) if free is None else np.asarray(free, bool)
+    fi = np.flatnonzero(free)
+    xu = np.asarray(x_unit, float)
+    ru = np.asarray(r_unit, float)
+    tol = np.broadcast_to(np.asarray(tol, float), batch)
+
+    def scaled(xx):
+        r, J = fun(xx)
+        return r, J, (r / ru)[..., fi]
+
+    r, J, rs = scaled(x)
+    norm = np.linalg.norm(rs, axis=-1)
+    it = np.zeros(batch, dtype=int)
+    done = norm <= tol
+    lam = np.zeros(batch)
+    eye = np.eye(fi.size)
+    for _ in range(max_iter):
+        if np.all(done):
+            break
+        Js = (J / ru[:, None] * xu[None, :])[..., fi[:, None], fi[None, :]]
+        diag = np.abs(np.diagonal(Js, axis1=-2, axis2=-1))
+        dmax = np.max(diag, axis=-1, keepdims=True)
+        reg = np.maximum(lam[..., None] * diag, 1e-10 * np.maximum(dmax, 1e-30)) + np.where(dmax > 0, 0.0, 1.0)
+        step = -np.linalg.solve(Js + reg[..., None] * eye, rs[..., None])[..., 0]
+        smax = np.max(np.abs(step), axis=-1, keepdims=True)
+        step = step * np.minimum(1.0, max_step / np.maximum(smax, 1e-300))
+        t = np.ones(batch)
+        accepted = done.copy()
+        x_new = x.copy()
+        for _ls in range(30):
+            trial = x.copy()
+            trial[..., fi] = x[..., fi] + (t[..., None] * step) * xu[fi]
+            r2, J2, rs2 = scaled(trial)
+            n2 = np.linalg.norm(rs2, axis=-1)
+            ok = ~accepted & np.isfinite(n2) & (n2 <= (1.0 - 1e-4 * t) * norm)
+            x_new[ok] = trial[ok]
+            r[ok], J[ok], rs[ok] = r2[ok], J2[ok], rs2[ok]
+            norm = np.where(ok, n2, norm)
+            accepted |= ok
+            if np.all(accepted):
+                break
+            t = np.where(accepted, t, 0.5 * t)
+        lam = np.where(~accepted, np.maximum(10.0 * lam, 1e-6), 0.3 * lam)
+        x = x_new
+        it = it + (~done)
+        done = done | (norm <= tol)
+        if np.all(done | (lam > 1e8)):
+            break
+    return x, r, J, it, norm <= tol
+
+
+def load_units(radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Scaling of δ_D (µm, µm per radius) and of the loads (N, N per radius)."""
+    return (np.array([1e-6, 1e-6, 1e-6, 1e-6 / radius, 1e-6 / radius]),
+            np.array([1.0, 1.0, 1.0, radius, radius]))
+
+
+def check_free_loads(loads, free, names=("Fx", "Fy", "Fz", "Mx", "My")) -> None:
+    """A nonzero load on a fixed DOF is an :class:`EquilibriumError`."""
+    F = np.asarray(loads, dtype=float)
+    if np.any(F[..., ~free] != 0.0):
+        bad = [names[i] for i in np.flatnonzero(~free) if np.any(F[..., i] != 0.0)]
+        raise EquilibriumError(
+            f"loads {', '.join(bad)} act on DOFs this bearing cannot carry in this model "
+            "(fixed in the reduced DOF set)")
+
+
 def solve(
     evaluate: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     loads,
@@ -73,9 +162,8 @@ def solve(
     rtol: float = 1e-11,
     atol: float = 1e-9,
     max_iter: int = 100,
-    names=("Fx", "Fy", "Fz", "Mx", "My"),
 ) -> Solution:
-    """Damped Newton solve of ``evaluate(δ)[0] = loads``.
+    """Damped Newton solve of ``evaluate(δ)[0] = loads`` (see :func:`newton`).
 
     Parameters
     ----------
@@ -90,67 +178,17 @@ def solve(
     F = np.asarray(loads, dtype=float)
     batch = F.shape[:-1]
     free = np.ones(5, bool) if free is None else np.asarray(free, bool)
-    if np.any(F[..., ~free] != 0.0):
-        bad = [names[i] for i in np.flatnonzero(~free) if np.any(F[..., i] != 0.0)]
-        raise EquilibriumError(
-            f"loads {', '.join(bad)} act on DOFs this bearing cannot carry in this model "
-            "(fixed in the reduced DOF set)")
-    ls = np.array([1e-6, 1e-6, 1e-6, 1e-6 / radius, 1e-6 / radius])  # displacement unit
-    fs = np.array([1.0, 1.0, 1.0, radius, radius])  # load unit [N]
+    check_free_loads(F, free)
+    xu, fu = load_units(radius)
     x = np.zeros(batch + (5,)) if x0 is None else np.array(np.broadcast_to(x0, batch + (5,)), dtype=float)
-    fi = np.flatnonzero(free)
 
-    def resid(xx):
-        out, K = evaluate(xx)
-        return out, K, ((out - F) / fs)[..., fi]
+    def fun(d):
+        out, K = evaluate(d)
+        return out - F, K
 
-    out, K, r = resid(x)
-    tol = rtol * np.linalg.norm(F / fs, axis=-1) + atol
-    norm = np.linalg.norm(r, axis=-1)
-    it = np.zeros(batch, dtype=int)
-    done = norm <= tol
-    lam = np.zeros(batch)
-    for _ in range(max_iter):
-        if np.all(done):
-            break
-        Ks = (K / fs[:, None] * ls[None, :])[..., fi[:, None], fi[None, :]]
-        diag = np.abs(np.diagonal(Ks, axis1=-2, axis2=-1))
-        dmax = np.max(diag, axis=-1, keepdims=True)
-        # Levenberg–Marquardt regularisation where the stiffness is (nearly) singular.
-        cond_guard = 1e-10 * np.maximum(dmax, 1e-30)
-        reg = np.maximum(lam[..., None] * diag, cond_guard) + np.where(dmax > 0, 0.0, 1.0)
-        A = Ks + reg[..., None] * np.eye(len(fi))
-        step = -np.linalg.solve(A, r[..., None])[..., 0]
-        # Limit a step to 50 µm (scaled units) so a start at zero load cannot jump through the bearing.
-        smax = np.max(np.abs(step), axis=-1, keepdims=True)
-        step = step * np.minimum(1.0, 50.0 / np.maximum(smax, 1e-300))
-        t = np.ones(batch)
-        accepted = done.copy()
-        x_new = x.copy()
-        for _ls in range(30):
-            trial = x.copy()
-            trial[..., fi] = x[..., fi] + (t[..., None] * step) * ls[fi]
-            o2, K2, r2 = resid(trial)
-            n2 = np.linalg.norm(r2, axis=-1)
-            ok = ~accepted & np.isfinite(n2) & (n2 <= (1.0 - 1e-4 * t) * norm)
-            x_new[ok] = trial[ok]
-            out[ok], K[ok], r[ok] = o2[ok], K2[ok], r2[ok]
-            norm = np.where(ok, n2, norm)
-            accepted |= ok
-            if np.all(accepted):
-                break
-            t = np.where(accepted, t, 0.5 * t)
-        stalled = ~accepted
-        lam = np.where(stalled, np.maximum(10.0 * lam, 1e-6), 0.3 * lam)
-        x = x_new
-        it = it + (~done)
-        done = done | (norm <= tol)
-        if np.all(done | (lam > 1e8)):
-            break
-    out, K = evaluate(x)
-    res = out - F
-    norm = np.linalg.norm((res / fs)[..., fi], axis=-1)
-    return Solution(x, out, res, it, norm <= tol)
+    tol = rtol * np.linalg.norm(F / fu, axis=-1) + atol
+    x, r, _, it, conv = newton(fun, x, x_unit=xu, r_unit=fu, tol=tol, free=free, max_iter=max_iter)
+    return Solution(x, r + F, r, it, conv)
 
 
 def raise_unconverged(sol: Solution, loads) -> None:
