@@ -1,0 +1,114 @@
+"""``log info`` and ``log export`` subcommands (the main CLI calls :func:`add_subcommand`).
+
+Exit codes: 0 success, 1 the log cannot be read (:class:`~flexbearing.replay._log.LogError`) or
+the output cannot be written, 2 usage errors (argparse).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ._log import LogError, export_topic_csv, log_info
+
+
+def add_subcommand(subparsers) -> argparse.ArgumentParser:
+    """Register ``log info`` and ``log export`` on an argparse ``subparsers`` object.
+
+    Each leaf parser gets ``handler`` set to its function (``args.handler(args) -> int``).
+    """
+    log = subparsers.add_parser(
+        "log", help="inspect and export strain logs (MCAP)",
+        description="Inspect and export flexbearing strain logs (MCAP, see docs/log-format.md).")
+    sub = log.add_subparsers(dest="log_command", metavar="{info,export}")
+    sub.required = True
+
+    info = sub.add_parser(
+        "info", help="summarise a log: topics, duration, rate, gauges, problems",
+        description="Read a log once, front to back, and print topics with message counts, "
+                    "duration, sample rate, gauge layout and every problem found (gaps, "
+                    "duplicates, masked samples, jitter, recovered truncation).")
+    info.add_argument("file", metavar="FILE", help="strain log (.mcap)")
+    info.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    info.add_argument("--recover", action="store_true",
+                      help="read a truncated/unfinished or damaged file as far as possible")
+    info.add_argument("--validate-crcs", action="store_true",
+                      help="check every chunk CRC (detects flipped bytes)")
+    info.set_defaults(handler=cmd_log_info)
+
+    export = sub.add_parser(
+        "export", help="write one topic as CSV",
+        description="Write one topic as CSV: t_s (seconds from the first strain sample) and the "
+                    "topic's fields in SI units, e.g. /truth/loads -> t_s,Fx,Fy,Fz,Mx,My. "
+                    "The CSV is written to a temporary file and renamed when complete.")
+    export.add_argument("file", metavar="FILE", help="strain log (.mcap)")
+    export.add_argument("--topic", required=True, metavar="T",
+                        help="topic, e.g. /truth/loads, /truth/displacement, /shaft, /strain")
+    export.add_argument("--csv", required=True, metavar="OUT", help="output CSV path")
+    export.add_argument("--recover", action="store_true",
+                        help="read a truncated/unfinished or damaged file as far as possible")
+    export.set_defaults(handler=cmd_log_export)
+    return log
+
+
+def _format_info(d: dict) -> str:
+    lines = [f"file:         {d['path']}",
+             f"duration:     {d['duration_s']:.3f} s",
+             f"sample rate:  {_num(d['sample_rate_hz'])} Hz (measured {_num(d['measured_rate_hz'])} Hz)",
+             f"gauges:       {d['n_gauges']}",
+             f"samples:      {d['n_samples']} per gauge",
+             f"truth:        {'yes' if d['has_truth'] else 'no'}"]
+    meta = d.get("metadata")
+    if meta:
+        lines.append(f"bearing:      {meta.get('bearing', '')}")
+        for key in ("scenario", "seed", "truth_model"):
+            if meta.get(key) is not None:
+                lines.append(f"{key + ':':<13} {meta[key]}")
+    lines.append("topics:")
+    for t in d["topics"]:
+        lines.append(f"  {t['name']:<24} {t['messages']:>8} msgs  {t['schema']} "
+                     f"({t['message_encoding']})")
+    if d["gauges"]:
+        lines.append("gauge layout:  #  azimuth[deg]  row  axial[mm]  GF")
+        for i, g in enumerate(d["gauges"]):
+            az = g["azimuth_rad"]
+            az_deg = "?" if az is None else f"{az * 57.29577951308232:.1f}"
+            ax = g["axial_m"]
+            ax_mm = "?" if ax is None else f"{ax * 1e3:.2f}"
+            lines.append(f"              {i:>2}  {az_deg:>12}  {g['row']:>3}  {ax_mm:>9}  "
+                         f"{_num(g['gauge_factor'])}")
+    if d["problems"]:
+        lines.append(f"problems ({len(d['problems'])}):")
+        lines.extend(f"  - {p}" for p in d["problems"])
+    else:
+        lines.append("problems:     none")
+    return "\n".join(lines)
+
+
+def _num(x) -> str:
+    return "?" if x is None else f"{x:g}"
+
+
+def cmd_log_info(args) -> int:
+    """Handler of ``log info``."""
+    try:
+        d = log_info(args.file, recover=args.recover, validate_crcs=args.validate_crcs)
+    except LogError as exc:
+        if getattr(args, "json", False):
+            print(json.dumps({"error": str(exc), "type": type(exc).__name__}))
+        print(f"flexbearing log: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(d) if args.json else _format_info(d))
+    return 0
+
+
+def cmd_log_export(args) -> int:
+    """Handler of ``log export``."""
+    try:
+        rows = export_topic_csv(args.file, args.topic, args.csv, recover=args.recover)
+    except (LogError, OSError) as exc:
+        print(f"flexbearing log: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {rows} rows of {args.topic} to {args.csv}")
+    return 0
