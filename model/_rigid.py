@@ -87,16 +87,62 @@ def kinematics(balls: BallSet, cage_angle=0.0):
     return psi, Jr, Jz
 
 
-def _groove_distance(balls: BallSet, delta, Jr, Jz, u_outer=None):
+class Contact(NamedTuple):
+    """Contact law of eqs. (1)–(5) evaluated per ball, (..., N) each."""
+
+    #: Groove-centre distance s (eq. 4) [m].
+    s: np.ndarray
+    #: Normal approach δ_n = s − A (eq. 2) [m].
+    delta_n: np.ndarray
+    #: Element load Q (eq. 1) [N].
+    Q: np.ndarray
+    #: Contact normal components n_r, n_z = d/s [-] (cos α, sin α of eq. 5).
+    n_r: np.ndarray
+    n_z: np.ndarray
+    #: dQ/dδ_n = 1.5 K_n δ_n^{1/2} [N/m].
+    dQ: np.ndarray
+
+    def load_derivatives(self):
+        """∂(Q_r, Q_z)/∂(d_r, d_z): the symmetric 2 × 2 per ball as (k_rr, k_rz, k_zz) [N/m]."""
+        q_s = self.Q / self.s
+        k_rr = self.dQ * self.n_r**2 + q_s * self.n_z**2
+        k_zz = self.dQ * self.n_z**2 + q_s * self.n_r**2
+        k_rz = self.n_r * self.n_z * (self.dQ - q_s)
+        return k_rr, k_rz, k_zz
+
+
+def contact_law(balls: BallSet, delta, Jr, Jz, u_r=None, u_z=None) -> Contact:
+    """Eqs. (1)–(5) for displacement ``delta`` with optional outer-raceway displacements [m].
+
+    d = (R_i − R_o, Z_i − Z_o) with R_o = R_o0 + u_r (eq. 9) and Z_o = Z_o0 + u_z.
+    """
     delta = np.asarray(delta, dtype=float)
     d_r = balls.R_i - balls.R_o + np.einsum("...nk,...k->...n", Jr, delta)
     d_z = balls.z_i - balls.z_o + np.einsum("...nk,...k->...n", Jz, delta)
-    if u_outer is not None:
-        d_r = d_r - u_outer
-    return d_r, d_z
+    if u_r is not None:
+        d_r = d_r - u_r
+    if u_z is not None:
+        d_z = d_z - u_z
+    s = np.hypot(d_r, d_z)
+    dn = s - balls.A
+    pos = np.maximum(dn, 0.0)
+    root = np.sqrt(pos)
+    return Contact(s, dn, balls.K_n * pos * root, d_r / s, d_z / s, 1.5 * balls.K_n * root)
 
 
-def ball_state(balls: BallSet, delta, cage_angle=0.0, u_outer=None, stiffness: bool = False):
+def generalised_forces(c: Contact, Jr, Jz, stiffness: bool = False):
+    """Bearing loads F = Σ Q Jᵀn (eq. 12, exact form) and, optionally, ∂F/∂δ at fixed raceways."""
+    g = c.n_r[..., None] * Jr + c.n_z[..., None] * Jz
+    loads = np.einsum("...n,...nk->...k", c.Q, g)
+    if not stiffness:
+        return loads, None
+    h = -c.n_z[..., None] * Jr + c.n_r[..., None] * Jz
+    K = (np.einsum("...n,...ni,...nj->...ij", c.dQ, g, g)
+         + np.einsum("...n,...ni,...nj->...ij", c.Q / c.s, h, h))
+    return loads, K
+
+
+def ball_state(balls: BallSet, delta, cage_angle=0.0, u_outer=None, stiffness: bool = False, u_axial=None):
     """Element loads and bearing loads for inner-ring displacement ``delta`` (eqs. 1–12).
 
     Parameters
@@ -106,29 +152,18 @@ def ball_state(balls: BallSet, delta, cage_angle=0.0, u_outer=None, stiffness: b
     cage_angle : cage angle [rad], scalar or broadcasting against ``(..., n_rows)``.
     u_outer : optional (..., N) radial displacement u_r of the outer groove centre at each ball [m]
         (eq. 9; outward positive). ``None`` is the rigid model.
-    stiffness : also return ∂loads/∂δ_D at fixed ``u_outer``, (..., 5, 5) [N/m, N, N m/m, N m].
+    stiffness : also return ∂loads/∂δ_D at fixed raceways, (..., 5, 5) [N/m, N, N m/m, N m].
+    u_axial : optional (..., N) axial displacement of the outer groove centre [m] (reference model).
 
     Returns
     -------
     BallState, or (BallState, K) when ``stiffness`` is true.
     """
     psi, Jr, Jz = kinematics(balls, cage_angle)
-    d_r, d_z = _groove_distance(balls, delta, Jr, Jz, u_outer)
-    s = np.hypot(d_r, d_z)
-    dn = s - balls.A
-    pos = np.maximum(dn, 0.0)
-    root = np.sqrt(pos)
-    Q = balls.K_n * pos * root
-    nr, nz = d_r / s, d_z / s
-    g = nr[..., None] * Jr + nz[..., None] * Jz
-    loads = np.einsum("...n,...nk->...k", Q, g)
-    state = BallState(psi, dn, Q, np.arctan2(d_z, d_r), Q * nr, Q * nz, loads)
-    if not stiffness:
-        return state
-    h = -nz[..., None] * Jr + nr[..., None] * Jz
-    kq = 1.5 * balls.K_n * root
-    K = np.einsum("...n,...ni,...nj->...ij", kq, g, g) + np.einsum("...n,...ni,...nj->...ij", Q / s, h, h)
-    return state, K
+    c = contact_law(balls, delta, Jr, Jz, u_outer, u_axial)
+    loads, K = generalised_forces(c, Jr, Jz, stiffness)
+    state = BallState(psi, c.delta_n, c.Q, np.arctan2(c.n_z, c.n_r), c.Q * c.n_r, c.Q * c.n_z, loads)
+    return (state, K) if stiffness else state
 
 
 class Capacity(NamedTuple):
