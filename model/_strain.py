@@ -1,0 +1,152 @@
+"""Strain observation model: gauge strains from element loads (the filter's measurement function).
+
+Each gauge on the outer ring's outer surface reads the superposition, over the balls of both rows at
+their actual azimuths, of the FE strain influence function times the element load (physics notes):
+
+    ε_g = gain_g · Σ_n G_g(row_n, ψ_n) Q_n + bias_g
+
+G_g(r, Ψ) [1/N] is the circumferential strain at gauge g per unit ball load on row r at azimuth Ψ along
+the row's nominal contact angle, from the same FE study as the ring model. The influence functions
+already contain the ring deformation that each element load causes, so the ring's flexibility enters
+here only through the element loads Q_n of the flexible model (eqs. 9, 13–19), not a second time.
+
+Reduced form for the filter: the influence functions tabulated on a uniform azimuth grid (1° by
+default) and interpolated periodic-cubic (Catmull–Rom); :func:`interpolation_error` reports its accuracy
+against the FE values by interpolating from a grid half as fine. The direction-resolved variant
+(separate influence of the radial and axial load components, used by the reference truth) has
+``G_rz (n_rows, N_S, 2, n_gauges)``: ε_g = Σ_n G_r Q_r,n + G_z Q_z,n.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._bearing import Bearing
+
+
+@dataclass(frozen=True, eq=False)
+class GaugeLayout:
+    """Positions and electrical constants of the strain gauges (all arrays (n_gauges,))."""
+
+    #: Azimuth of each gauge on the outer surface [rad].
+    azimuth: np.ndarray
+    #: Axial position of each gauge, bearing coordinates [m].
+    z: np.ndarray
+    #: Index of the row the gauge sits over [-] (for reports; the influence functions hold the physics).
+    row: np.ndarray
+    #: Gauge factor k [-] (ΔR/R = k ε); the model works in strain, the factor converts bridge signals.
+    gauge_factor: np.ndarray
+    #: Gauge names, e.g. "outboard@0".
+    names: tuple[str, ...] = ()
+
+    @property
+    def n(self) -> int:
+        return int(np.size(self.azimuth))
+
+
+def default_layout(bearing: Bearing, azimuths_deg=(0.0, 90.0, 180.0, 270.0)) -> GaugeLayout:
+    """4 azimuths × 2 rows over the outer groove centres, as in the paper's experiment (§5.2)."""
+    az, z, row, names = [], [], [], []
+    for k, r in enumerate(bearing.rows):
+        for a in azimuths_deg:
+            az.append(np.radians(a))
+            z.append(r.outer_groove_center_z)
+            row.append(k)
+            names.append(f"{r.name}@{a:g}")
+    n = len(az)
+    return GaugeLayout(np.array(az), np.array(z), np.array(row), np.full(n, 2.0), tuple(names))
+
+
+def _catmull_rom(t):
+    t2, t3 = t * t, t * t * t
+    return np.stack([-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0,
+                     -1.5 * t3 + 2.0 * t2 + 0.5 * t, 0.5 * t3 - 0.5 * t2], axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class StrainModel:
+    """Tabulated strain influence functions and their fast evaluation."""
+
+    #: (N_S,) uniform load-azimuth grid starting at 0 [rad].
+    azimuth: np.ndarray
+    #: (n_rows, N_S, n_gauges) strain per unit load along each row's nominal contact angle [1/N].
+    G: np.ndarray
+    #: Gauge layout the influence functions belong to.
+    layout: GaugeLayout
+    #: Optional (n_rows, N_S, 2, n_gauges) strain per unit radial / axial load [1/N].
+    G_rz: np.ndarray | None = None
+    #: Provenance.
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        G = np.asarray(self.G, float)
+        n = np.size(self.azimuth)
+        if G.ndim != 3 or G.shape[1] != n or G.shape[2] != self.layout.n:
+            raise ValueError(f"G: expected (n_rows, {n}, {self.layout.n}), got {G.shape}")
+        if not np.allclose(np.diff(self.azimuth), 2 * np.pi / n, atol=1e-9):
+            raise ValueError("azimuth: strain influence needs a uniform grid over the full circle")
+        object.__setattr__(self, "G", G)
+        # Catmull–Rom as a local cubic: precompute per-interval polynomial coefficients for speed:
+        # G(u) = c0 + c1 t + c2 t² + c3 t³ on [j, j+1).
+        Gm1, G0, G1, G2 = (np.roll(G, s, axis=1) for s in (1, 0, -1, -2))
+        c = np.stack([G0, 0.5 * (G1 - Gm1), Gm1 - 2.5 * G0 + 2 * G1 - 0.5 * G2,
+                      0.5 * (G2 - Gm1) + 1.5 * (G0 - G1)], axis=-1)  # (n_rows, N_S, n_g, 4)
+        object.__setattr__(self, "_coef", np.ascontiguousarray(c))
+
+    @property
+    def n_gauges(self) -> int:
+        return self.layout.n
+
+    def influence(self, row, psi) -> np.ndarray:
+        """G_g(row, ψ) for balls on ``row`` (N,) at ``psi`` (..., N): (..., N, n_gauges) [1/N]."""
+        n = np.size(self.azimuth)
+        u = (np.asarray(psi, float) / (2 * np.pi / n)) % n
+        j = np.floor(u).astype(np.intp)
+        j = np.minimum(j, n - 1)
+        t = (u - j)[..., None]
+        c = self._coef[np.asarray(row), j]  # (..., N, n_g, 4)
+        return c[..., 0] + t * (c[..., 1] + t * (c[..., 2] + t * c[..., 3]))
+
+    def strain(self, row, psi, Q, gain=None, bias=None) -> np.ndarray:
+        """Gauge strains (..., n_gauges) [m/m] from element loads ``Q`` (..., N) [N] at ``psi``."""
+        eps = np.einsum("...ng,...n->...g", self.influence(row, psi), np.asarray(Q, float))
+        if gain is not None:
+            eps = eps * gain
+        if bias is not None:
+            eps = eps + bias
+        return eps
+
+    def strain_rz(self, row, psi, Q_r, Q_z) -> np.ndarray:
+        """Direction-resolved strains (..., n_gauges) from the radial and axial load components."""
+        if self.G_rz is None:
+            raise ValueError("this strain model has no direction-resolved influence (G_rz)")
+        n = np.size(self.azimuth)
+        u = (np.asarray(psi, float) / (2 * np.pi / n)) % n
+        j = np.floor(u).astype(np.intp)
+        w = _catmull_rom(u - j)  # (..., N, 4)
+        row = np.asarray(row)
+        out = 0.0
+        for a in range(4):
+            g = self.G_rz[row, (j + a - 1) % n]  # (..., N, 2, n_g)
+            out = out + np.einsum("...n,...ng->...g", w[..., a] * Q_r, g[..., 0, :]) \
+                + np.einsum("...n,...ng->...g", w[..., a] * Q_z, g[..., 1, :])
+        return out
+
+    def coarsened(self) -> "StrainModel":
+        """Every second grid point (for :func:`interpolation_error`)."""
+        G_rz = None if self.G_rz is None else self.G_rz[:, ::2]
+        return StrainModel(self.azimuth[::2], self.G[:, ::2], self.layout, G_rz, dict(self.meta))
+
+
+def interpolation_error(model: StrainModel) -> float:
+    """Max error of the cubic interpolation from a grid half as fine, at the skipped FE points,
+    relative to the peak |G| (the reduced model's accuracy against the FE)."""
+    coarse = model.coarsened()
+    psi = model.azimuth[1::2]
+    worst = 0.0
+    for r in range(model.G.shape[0]):
+        got = coarse.influence(np.full(psi.size, r), psi)
+        worst = max(worst, float(np.abs(got - model.G[r, 1::2]).max()))
+    return worst / float(np.abs(model.G).max())
