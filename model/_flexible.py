@@ -31,7 +31,7 @@ import numpy as np
 
 from ._bearing import BallSet
 from ._inverse import EquilibriumError, Solution, check_free_loads, default_free, load_units, newton, reference_radius
-from ._rigid import BallState, ball_state, contact_law, kinematics
+from ._rigid import BallState, ball_state, contact_law, generalised_forces, kinematics
 from ._ring import RingModel, shapes
 
 Method = Literal["newton", "fixed-point"]
@@ -44,7 +44,7 @@ class FlexState(NamedTuple):
     state: BallState
     #: Modal coordinates c (..., 2M) [m].
     modal: np.ndarray
-    #: Radial outer-raceway deformation at each ball u_r(ψ_n) (..., N) [m] (eq. 9).
+    #: Outer-raceway deformation at each ball (..., N, 2): radial u_r(ψ_n) (eq. 9) and axial [m].
     u_outer: np.ndarray
     #: Iterations used (...) [-].
     iterations: np.ndarray
@@ -52,15 +52,21 @@ class FlexState(NamedTuple):
     converged: np.ndarray
 
 
-def _ball_shapes(balls: BallSet, ring: RingModel, psi):
-    """φ(ψ_n) and Θ_row(n)(ψ_n), both (..., N, 2M)."""
-    return shapes(psi, ring.M), ring.theta(balls.row, psi)
+def _ball_matrices(balls: BallSet, ring: RingModel, psi):
+    """Per-ball P_n = ∂u_n/∂c (..., N, 2, n_c), T_n = Θ (..., N, n_c) and drive weights w (N, 2)."""
+    Phi = shapes(psi, ring.M, ring.m0)  # (..., N, n_sh)
+    S = ring.selector(balls.row)  # (N, 2, n_ch)
+    P = (S[..., :, :, None] * Phi[..., None, None, :]).reshape(Phi.shape[:-1] + (2, ring.n_coords))
+    T = ring.theta(balls.row, psi).reshape(psi.shape + (ring.n_coords,))
+    return P, T, ring.drive[balls.row]
 
 
-def _geometry(balls: BallSet, delta, Jr, Jz, u_outer):
-    c = contact_law(balls, delta, Jr, Jz, u_outer)
-    k, kz, _ = c.load_derivatives()
-    return c.Q, c.n_r, c.n_z, k, kz
+def _contact(balls, delta, Jr, Jz, P, c):
+    u = np.einsum("...nei,...i->...ne", P, c)
+    con = contact_law(balls, delta, Jr, Jz, u[..., 0], u[..., 1])
+    k_rr, k_rz, k_zz = con.load_derivatives()
+    D = np.stack([np.stack([k_rr, k_rz], -1), np.stack([k_rz, k_zz], -1)], -2)  # (..., N, 2, 2)
+    return u, con, D
 
 
 def flexible_state(
@@ -78,7 +84,8 @@ def flexible_state(
 
     ``tol`` is ε_trs of the paper's fixed point [N, sum of |ΔQ| over the balls] for ``"fixed-point"``,
     and the bound on Σ|ΔQ| implied by the last Newton step for ``"newton"`` (both in newtons). ``modal0``
-    warm-starts the modal coordinates (..., 2M) [m].
+    warm-starts the modal coordinates (..., n_c) [m]. ``max_iter`` bounds the iterations (a fixed
+    count when ``tol`` is 0).
     """
     delta = np.asarray(delta, dtype=float)
     psi, Jr, Jz = kinematics(balls, cage_angle)
@@ -87,36 +94,34 @@ def flexible_state(
     psi = np.broadcast_to(psi, batch + psi.shape[-1:])
     Jr = np.broadcast_to(Jr, batch + Jr.shape[-2:])
     Jz = np.broadcast_to(Jz, batch + Jz.shape[-2:])
-    nsh = ring.n_shapes
-    if nsh == 0:
+    nc = ring.n_coords
+    if nc == 0:
         st = ball_state(balls, delta, cage_angle)
         z = np.zeros(batch)
-        return FlexState(st, np.zeros(batch + (0,)), np.zeros(st.Q.shape), z.astype(int), z == 0)
-    Phi, Theta = _ball_shapes(balls, ring, psi)
-    c = np.zeros(batch + (nsh,)) if modal0 is None else np.array(np.broadcast_to(modal0, batch + (nsh,)), float)
+        return FlexState(st, np.zeros(batch + (0,)), np.zeros(st.Q.shape + (2,)), z.astype(int), z == 0)
+    P, T, w = _ball_matrices(balls, ring, psi)
+    c = np.zeros(batch + (nc,)) if modal0 is None else np.array(np.broadcast_to(modal0, batch + (nc,)), float)
     it = np.zeros(batch, dtype=int)
     conv = np.zeros(batch, dtype=bool)
-    u = np.einsum("...nj,...j->...n", Phi, c)
     Q_prev = None
-    for i in range(max_iter):
-        Q, nr, nz, k, kz = _geometry(balls, delta, Jr, Jz, u)
+    eye = np.eye(nc)
+    for _ in range(max_iter):
+        u, con, D = _contact(balls, delta, Jr, Jz, P, c)
+        q = w[..., 0] * con.Q * con.n_r + w[..., 1] * con.Q * con.n_z
         if method == "fixed-point":
             if Q_prev is not None:
-                err = np.abs(Q - Q_prev).sum(axis=-1)
-                newly = ~conv & (err <= tol)
-                conv |= newly
+                conv |= np.abs(con.Q - Q_prev).sum(axis=-1) <= tol
                 if np.all(conv):
                     break
             it = it + (~conv)
-            c_new = np.einsum("...nj,...n->...j", Theta, Q * nr)
-            c = np.where(conv[..., None], c, c_new)
-            Q_prev = Q
+            c = np.where(conv[..., None], c, np.einsum("...ni,...n->...i", T, q))
+            Q_prev = con.Q
         elif method == "newton":
-            G = c - np.einsum("...nj,...n->...j", Theta, Q * nr)
-            dG = np.eye(nsh) + np.einsum("...ni,...n,...nj->...ij", Theta, k, Phi)
-            dc = -np.linalg.solve(dG, G[..., None])[..., 0]
-            # load change this step implies: Σ |k_n φ_n·dc|
-            dQ = np.abs(k * np.einsum("...nj,...j->...n", Phi, dc)).sum(axis=-1)
+            G = c - np.einsum("...ni,...n->...i", T, q)
+            AP = np.einsum("...na,...nab,...nbi->...ni", w, D, P)
+            dc = -np.linalg.solve(eye + np.einsum("...ni,...nj->...ij", T, AP), G[..., None])[..., 0]
+            du = np.einsum("...nei,...i->...ne", P, dc)
+            dQ = np.abs(con.dQ * (con.n_r * du[..., 0] + con.n_z * du[..., 1])).sum(axis=-1)
             c = np.where(conv[..., None], c, c + dc)
             it = it + (~conv)
             conv |= dQ <= tol
@@ -124,32 +129,34 @@ def flexible_state(
                 break
         else:
             raise ValueError(f"unknown method {method!r}; use 'newton' or 'fixed-point'")
-        u = np.einsum("...nj,...j->...n", Phi, c)
-    u = np.einsum("...nj,...j->...n", Phi, c)
-    st = ball_state(balls, delta, cage_angle, u_outer=u)
+    u = np.einsum("...nei,...i->...ne", P, c)
+    st = ball_state(balls, delta, cage_angle, u_outer=u[..., 0], u_axial=u[..., 1])
     return FlexState(st, c, u, it, conv)
 
 
 def _blocks(balls, ring, delta, c, cage_angle):
-    """Loads, G and the block Jacobian of (F, G) with respect to (δ, c)."""
+    """Loads, G and the block Jacobian of (F, G) with respect to (δ, c) (module docstring)."""
     psi, Jr, Jz = kinematics(balls, cage_angle)
-    Phi, Theta = _ball_shapes(balls, ring, psi)
-    u = np.einsum("...nj,...j->...n", Phi, c)
-    st, Kdd = ball_state(balls, delta, cage_angle, u_outer=u, stiffness=True)
-    _, nr, nz, k, kz = _geometry(balls, delta, Jr, Jz, u)
-    G = c - np.einsum("...nj,...n->...j", Theta, st.Q_r)
-    w = k[..., None] * Jr + kz[..., None] * Jz  # ∂Q_r/∂δ = ∂F/∂u_n (per ball), (..., N, 5)
-    # F = Σ (Q_r J_r + Q_z J_z) with ∂Q_r/∂u = −k and ∂Q_z/∂u = −k_z, so ∂F/∂c = −Σ w_nᵀ φ_n
-    Fc = -np.einsum("...nk,...nj->...kj", w, Phi)
-    Gd = -np.einsum("...nj,...nk->...jk", Theta, w)
-    Gc = np.eye(ring.n_shapes) + np.einsum("...ni,...n,...nj->...ij", Theta, k, Phi)
+    P, T, w = _ball_matrices(balls, ring, psi)
+    u, con, D = _contact(balls, delta, Jr, Jz, P, c)
+    loads, Kdd = generalised_forces(con, Jr, Jz, stiffness=True)
+    st = BallState(psi, con.delta_n, con.Q, np.arctan2(con.n_z, con.n_r), con.Q * con.n_r,
+                   con.Q * con.n_z, loads)
+    q = w[..., 0] * st.Q_r + w[..., 1] * st.Q_z
+    G = c - np.einsum("...ni,...n->...i", T, q)
+    Jrz = np.stack([np.broadcast_to(Jr, D.shape[:-2] + (5,)), np.broadcast_to(Jz, D.shape[:-2] + (5,))], -2)
+    Fc = -np.einsum("...nak,...nab,...nbi->...ki", Jrz, D, P)
+    AJ = np.einsum("...na,...nab,...nbk->...nk", w, D, Jrz)
+    Gd = -np.einsum("...ni,...nk->...ik", T, AJ)
+    AP = np.einsum("...na,...nab,...nbi->...ni", w, D, P)
+    Gc = np.eye(ring.n_coords) + np.einsum("...ni,...nj->...ij", T, AP)
     return st, u, G, Kdd, Fc, Gd, Gc
 
 
 def flexible_stiffness(balls: BallSet, ring: RingModel, delta, cage_angle=0.0, **kw):
     """Loads and bearing stiffness dF/dδ_D (..., 5, 5) of the flexible model (implicit function theorem)."""
     fs = flexible_state(balls, ring, delta, cage_angle, **kw)
-    if ring.n_shapes == 0:
+    if ring.n_coords == 0:
         st, K = ball_state(balls, delta, cage_angle, stiffness=True)
         return fs, K
     st, u, G, Kdd, Fc, Gd, Gc = _blocks(balls, ring, delta, fs.modal, cage_angle)
@@ -179,7 +186,7 @@ def solve_flexible(
     F = np.asarray(loads, dtype=float)
     free5 = default_free(balls, F) if free is None else np.asarray(free, bool)
     check_free_loads(F, free5)
-    nsh = ring.n_shapes
+    nsh = ring.n_coords
     radius = reference_radius(balls)
     xu5, fu5 = load_units(radius)
     # modal coordinate unit 1 µm; its residual unit 1 µm too (G is a displacement)
@@ -203,7 +210,7 @@ def solve_flexible(
     tol = rtol * np.linalg.norm(F / fu5, axis=-1) + atol
     x, r, _, it, conv = newton(fun, x, x_unit=xu, r_unit=ru, tol=tol, free=free_all, max_iter=max_iter)
     d, c = x[..., :5], x[..., 5:]
-    fs = flexible_state(balls, ring, d, cage_angle, modal0=c, tol=1e-12)
+    fs = flexible_state(balls, ring, d, cage_angle, modal0=c, tol=1e-6)
     res = fs.state.loads - F
     sol = Solution(d, fs.state.loads, res, it, conv & (np.linalg.norm(res / fu5, axis=-1) <= 10 * tol))
     if check and not np.all(sol.converged):

@@ -1,30 +1,35 @@
 """Outer-race flexibility: static deformation shapes and Fourier compliance (paper §3, eqs. 13–19).
 
-The radial raceway deformation caused by a radial load Q_r at azimuth Ψ is written (eqs. 13–14)
+The raceway deformation caused by a ball load q at azimuth Ψ is written (eqs. 13–14)
 
-    u_r(ψ) = φ(ψ) Θ(Ψ) Q_r(Ψ)
+    u(ψ) = φ(ψ) Θ(Ψ) q(Ψ)
 
 with the normalised static deformation shapes (eq. 15)
 
     φ(ψ) = [sin ψ, …, sin Mψ, cos ψ, …, cos Mψ]                      (1 × 2M, dimensionless)
 
-and the compliance functions (eqs. 16–17), one Fourier series per shape,
+optionally preceded by the uniform shape 1 (m = 0, an extension: not in the paper's set), and the
+compliance functions (eqs. 16–17), one Fourier series per shape,
 
     θ_m(Ψ) = ½ a_{m,0} + Σ_{k=1..K} a_{m,k} cos kΨ + b_{m,k} sin kΨ     [m/N]
 
 identified from an FE study of the outer ring (eq. 18, read as the Fourier projection — physics notes):
 
-    θ_m(Ψ) = (1/π) ∫_{−π}^{π} u_ref(ψ, Q(Ψ)) φ_m(ψ) dψ / Q_r(Ψ).
+    θ_m(Ψ) = (1/π) ∫_{−π}^{π} u_FE(ψ, Ψ) φ_m(ψ) dψ / q      (1/(2π) for the uniform shape).
 
-The FE applies the unit load along a row's nominal contact angle α0, so its radial part is cos α0;
-dividing by it gives the compliance per unit *radial* load that eq. (19) multiplies with Q_r. Each row of
-the bearing has its own compliance functions (the loads of the two rows excite the shared shapes
-differently, Table 2 applies loads on each raceway); the deformation shapes are shared, as the paper
-assumes one set of bulk shapes for both raceways (§4.1.1). For all balls (eq. 19)
+Response channels. The paper (§2.4, §4.1.1) uses one channel: the radial deformation of a reference
+profile between the raceways, shared by both rows' outer groove centres, driven by the radial element
+loads Q_r (eq. 19); the FE's unit load along the nominal contact angle α0 has radial part cos α0, so
+dividing by it gives the compliance per unit radial load. The direction-resolved variant
+(:func:`fit_raceway_model`) has one channel per row and direction — the radial and the axial
+displacement of that row's raceway — fitted from the FE raceway response, and is driven by the element
+loads projected on each row's nominal contact normal, q = Q_r n0_r + Q_z n0_z (the FE load direction).
 
-    u_r(ψ_n) = φ(ψ_n) c,    c = Σ_n Θ_{row(n)}(Ψ_n) Q_{r,n}                 (c: 2M modal coordinates [m])
+For all balls (eq. 19), with modal coordinates c (n_channels × n_shapes) [m]:
 
-M = 0 has no shapes and is the rigid model.
+    c_ch = Σ_n Θ_{row(n), ch}(ψ_n) q_n,     u_{e}(ball n) = Σ_{ch → (row(n), e)} φ(ψ_n) · c_ch
+
+M = 0 without the uniform shape has no shapes and is the rigid model.
 """
 
 from __future__ import annotations
@@ -39,12 +44,23 @@ class FitError(ValueError):
     """FE results cannot be fitted (grid, shape or order problem); the message names the field."""
 
 
-def shapes(psi, M: int) -> np.ndarray:
-    """Deformation shapes φ(ψ) of eq. (15): (..., 2M) = [sin mψ]_{m=1..M} ++ [cos mψ]_{m=1..M}."""
+def shapes(psi, M: int, m0: bool = False) -> np.ndarray:
+    """Deformation shapes of eq. (15): (..., n_shapes) = [1]? ++ [sin mψ]_{m=1..M} ++ [cos mψ]_{m=1..M}."""
     psi = np.asarray(psi, dtype=float)
     m = np.arange(1, M + 1)
     arg = psi[..., None] * m
-    return np.concatenate([np.sin(arg), np.cos(arg)], axis=-1)
+    parts = [np.sin(arg), np.cos(arg)]
+    if m0:
+        parts.insert(0, np.ones(psi.shape + (1,)))
+    return np.concatenate(parts, axis=-1)
+
+
+def _projection_weights(M: int, m0: bool) -> np.ndarray:
+    """Factor of the Fourier projection per shape: 1/π, and 1/(2π) for the uniform shape."""
+    w = np.full(2 * M + int(m0), 1.0 / np.pi)
+    if m0:
+        w[0] = 0.5 / np.pi
+    return w
 
 
 def _fourier_basis(Psi, K: int) -> np.ndarray:
@@ -56,58 +72,98 @@ def _fourier_basis(Psi, K: int) -> np.ndarray:
     return np.concatenate([half, np.cos(arg), np.sin(arg)], axis=-1)
 
 
+#: The paper's single channel: radial deformation of the reference profile, for every row.
+SHARED_RADIAL = ((-1, 0),)
+
+
 @dataclass(frozen=True, eq=False)
 class RingModel:
     """Fitted outer-ring compliance (eqs. 14–17) for a bearing's rows.
 
-    Coefficients are per unit radial load [m/N]; ``coef[r, j, :]`` holds, for row r and shape j
-    (j < M: sin (j+1)ψ, j ≥ M: cos (j−M+1)ψ), the series ``[a_0, a_1..a_K, b_1..b_K]`` of eq. (17).
+    ``coef[r, ch, j, :]`` holds, for loads on row r, response channel ch and shape j, the series
+    ``[a_0, a_1..a_K, b_1..b_K]`` of eq. (17) [m/N].
     """
 
-    #: Number of shape orders M (2M shapes); 0 is the rigid model.
+    #: Number of shape orders M (2M trigonometric shapes).
     M: int
     #: Fourier order K of the compliance functions.
     K: int
-    #: Coefficients, shape (n_rows, 2M, 2K+1) [m/N].
+    #: Coefficients, shape (n_rows, n_channels, n_shapes, 2K+1) [m/N].
     coef: np.ndarray
     #: Row names, in the bearing's row order.
     rows: tuple[str, ...]
+    #: Response channels: (row index or −1 for all rows, component 0 radial / 1 axial).
+    channels: tuple[tuple[int, int], ...] = SHARED_RADIAL
+    #: Include the uniform (m = 0) shape.
+    m0: bool = False
+    #: Drive weights per row (n_rows, 2): q = w_r Q_r + w_z Q_z [-]; default radial (eq. 19).
+    drive: np.ndarray | None = None
     #: Provenance and settings (bearing, FE settings and hash, fit report); JSON-serialisable.
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
         c = np.asarray(self.coef, dtype=float)
-        if c.shape != (len(self.rows), 2 * self.M, 2 * self.K + 1):
-            raise FitError(
-                f"coef: expected shape {(len(self.rows), 2 * self.M, 2 * self.K + 1)} for "
-                f"{len(self.rows)} rows, M = {self.M}, K = {self.K}; got {c.shape}")
+        if c.ndim == 3:  # (n_rows, n_shapes, 2K+1): single channel
+            c = c[:, None]
+        want = (len(self.rows), len(self.channels), 2 * self.M + int(self.m0), 2 * self.K + 1)
+        if c.shape != want:
+            raise FitError(f"coef: expected shape {want} for {len(self.rows)} rows, "
+                           f"{len(self.channels)} channels, M = {self.M}, K = {self.K}; got {c.shape}")
         object.__setattr__(self, "coef", c)
+        drive = np.tile([1.0, 0.0], (len(self.rows), 1)) if self.drive is None else np.asarray(self.drive, float)
+        if drive.shape != (len(self.rows), 2):
+            raise FitError(f"drive: expected shape ({len(self.rows)}, 2), got {drive.shape}")
+        object.__setattr__(self, "drive", drive)
+        object.__setattr__(self, "channels", tuple(tuple(int(v) for v in ch) for ch in self.channels))
 
     @property
     def n_shapes(self) -> int:
-        """2M."""
-        return 2 * self.M
+        """Shapes per channel: 2M (+1 with the uniform shape)."""
+        return 2 * self.M + int(self.m0)
+
+    @property
+    def n_coords(self) -> int:
+        """Modal coordinates: channels × shapes."""
+        return len(self.channels) * self.n_shapes
+
+    @property
+    def rigid(self) -> bool:
+        return self.n_shapes == 0
 
     def theta(self, row, Psi) -> np.ndarray:
-        """Compliance functions Θ_row(Ψ) of eqs. (16)–(17), (..., 2M) [m/N]; ``row`` broadcasts with Ψ."""
+        """Compliance functions Θ_row(Ψ) of eqs. (16)–(17), (..., n_channels, n_shapes) [m/N]."""
         B = _fourier_basis(Psi, self.K)  # (..., 2K+1)
-        C = self.coef[np.asarray(row)]  # (..., 2M, 2K+1)
-        return np.einsum("...jk,...k->...j", C, B)
+        C = self.coef[np.asarray(row)]  # (..., n_ch, n_sh, 2K+1)
+        return np.einsum("...cjk,...k->...cj", C, B)
+
+    def selector(self, row) -> np.ndarray:
+        """(N, 2, n_channels) 0/1: which channels move component e of a ball on ``row``."""
+        row = np.asarray(row)
+        S = np.zeros(row.shape + (2, len(self.channels)))
+        for c, (r, e) in enumerate(self.channels):
+            S[..., e, c] = (row == r) | (r == -1)
+        return S
 
     def truncated(self, M: int, K: int | None = None) -> "RingModel":
-        """The same fit with fewer shapes (and optionally a lower order): M' ≤ M, K' ≤ K."""
+        """The same fit with fewer shapes (and optionally a lower order): M' ≤ M, K' ≤ K.
+
+        Exact, because the Fourier projections of eqs. (17)–(18) do not depend on the number of terms.
+        """
         K = self.K if K is None else K
         if not (0 <= M <= self.M and 0 <= K <= self.K):
             raise FitError(f"cannot truncate M={self.M}, K={self.K} to M={M}, K={K}")
-        sel = np.r_[0:M, self.M:self.M + M]
+        off = int(self.m0)
+        sel = np.r_[0:off, off:off + M, off + self.M:off + self.M + M]
         kk = np.r_[0, 1:K + 1, self.K + 1:self.K + 1 + K]
-        return RingModel(M, K, self.coef[:, sel][:, :, kk], self.rows, dict(self.meta, M=M, K=K))
+        return RingModel(M, K, self.coef[:, :, sel][..., kk], self.rows, self.channels, self.m0,
+                         self.drive, dict(self.meta, M=M, K=K))
 
-    def deformation(self, psi, row, Psi, Q_r) -> np.ndarray:
-        """Radial deformation u_r at azimuths ``psi`` (P,) from radial loads ``Q_r`` (N,) at ``Psi`` (N,)
-        on rows ``row`` (N,) (eq. 19) [m]."""
-        c = np.einsum("nj,n->j", self.theta(row, Psi), np.asarray(Q_r, float))
-        return shapes(psi, self.M) @ c
+    def without_uniform(self) -> "RingModel":
+        """The model without the m = 0 shape (the paper's set)."""
+        if not self.m0:
+            return self
+        return RingModel(self.M, self.K, self.coef[:, :, 1:], self.rows, self.channels, False,
+                         self.drive, dict(self.meta, m0=False))
 
 
 def _check_uniform(x: np.ndarray, name: str) -> float:
@@ -124,17 +180,25 @@ def _check_uniform(x: np.ndarray, name: str) -> float:
     return step
 
 
-def fit_ring_model(
-    load_azimuth,
-    profile_azimuth,
-    u_ref,
-    M: int,
-    K: int,
-    rows: tuple[str, ...],
-    radial_fraction=1.0,
-    meta: dict | None = None,
-) -> RingModel:
-    """Identify the compliance (eq. 18 as Fourier projection, then eq. 17 coefficients).
+def _project(Psi, psi, u, M, K, m0, scale):
+    """u (n_rows, n_ch, N_L, N_P) → coefficients (n_rows, n_ch, n_shapes, 2K+1) (eqs. 17–18)."""
+    dpsi = _check_uniform(psi, "profile_azimuth")
+    dPsi = _check_uniform(Psi, "load_azimuth")
+    if not (0 <= M and 2 * M < psi.size):
+        raise FitError(f"M = {M}: needs 0 <= 2M < {psi.size} profile points")
+    if not (0 <= K and 2 * K < Psi.size):
+        raise FitError(f"K = {K}: needs 0 <= 2K < {Psi.size} load azimuths")
+    phi = shapes(psi, M, m0) * _projection_weights(M, m0)  # (N_P, n_sh)
+    theta = np.einsum("rcji,im->rcjm", u, phi) * dpsi / scale[:, None, None, None]  # eq. (18)
+    B = _fourier_basis(Psi, K)
+    coef = np.einsum("rcjm,jk->rcmk", theta, B) * dPsi / np.pi  # eq. (17)
+    coef[..., 0] *= 2.0  # the basis entry is ½; a_0 = (1/π) Σ θ ΔΨ
+    return coef
+
+
+def fit_ring_model(load_azimuth, profile_azimuth, u_ref, M: int, K: int, rows: tuple[str, ...],
+                   radial_fraction=1.0, meta: dict | None = None, m0: bool = False) -> RingModel:
+    """The paper's ring model: one shared radial channel from the reference profile (eqs. 17–18).
 
     Parameters
     ----------
@@ -143,8 +207,9 @@ def fit_ring_model(
     u_ref : (n_rows, N_L, N_P) radial reference-profile displacement per unit load on row r [m/N].
     M, K : number of shape orders and Fourier order; 2M < N_P and 2K < N_L (Nyquist).
     rows : row names (length n_rows).
-    radial_fraction : (n_rows,) or scalar, the radial part of the FE unit load (cos α0 of the load
-        direction) so that the result is per unit radial load.
+    radial_fraction : (n_rows,) or scalar, cos α0 of the FE load direction, so that the compliance is
+        per unit radial load (eq. 19 multiplies by Q_r).
+    m0 : include the uniform shape (extension).
     """
     u = np.asarray(u_ref, dtype=float)
     Psi = np.asarray(load_azimuth, dtype=float)
@@ -154,26 +219,39 @@ def fit_ring_model(
             f"u_ref: expected shape (n_rows={len(rows)}, N_L={Psi.size}, N_P={psi.size}), got {u.shape}")
     if not np.all(np.isfinite(u)):
         raise FitError("u_ref: contains NaN or infinite values")
-    dpsi = _check_uniform(psi, "profile_azimuth")
-    dPsi = _check_uniform(Psi, "load_azimuth")
-    if not (0 <= M and 2 * M < psi.size):
-        raise FitError(f"M = {M}: needs 0 <= 2M < {psi.size} profile points")
-    if not (0 <= K and 2 * K < Psi.size):
-        raise FitError(f"K = {K}: needs 0 <= 2K < {Psi.size} load azimuths")
     frac = np.broadcast_to(np.asarray(radial_fraction, dtype=float), (len(rows),))
-    # eq. (18): θ_m(Ψ_j) = (1/π) Σ_i u(ψ_i, Ψ_j) φ_m(ψ_i) Δψ / Q_r
-    phi = shapes(psi, M)  # (N_P, 2M)
-    theta = np.einsum("rji,im->rjm", u, phi) * dpsi / np.pi / frac[:, None, None]  # (n_rows, N_L, 2M)
-    # eq. (17): a_{m,k} = (1/π) Σ_j θ_m(Ψ_j) cos kΨ_j ΔΨ,  b_{m,k} likewise with sin
-    B = _fourier_basis(Psi, K)  # (N_L, 2K+1)
-    coef = np.einsum("rjm,jk->rmk", theta, B) * dPsi / np.pi
-    coef[..., 0] *= 2.0  # basis entry is ½; a_0 = (1/π) Σ θ ΔΨ
-    return RingModel(M, K, coef, tuple(rows), dict(meta or {}, M=M, K=K))
+    coef = _project(Psi, psi, u[:, None], M, K, m0, frac)
+    return RingModel(M, K, coef, tuple(rows), SHARED_RADIAL, m0, None,
+                     dict(meta or {}, M=M, K=K, variant="profile", m0=m0))
+
+
+def fit_raceway_model(race_azimuth, u_race, normals, M: int, K: int, rows: tuple[str, ...],
+                      meta: dict | None = None, m0: bool = True) -> RingModel:
+    """Direction-resolved ring model: radial and axial channel per row from the raceway response.
+
+    ``u_race[r, j, s, k, e]`` (n_rows, N_R, n_rows, N_R, 2) is the displacement component e of row s's
+    raceway at azimuth k per unit load along row r's nominal contact normal ``normals[r]`` at azimuth j
+    [m/N]; the model is driven by q = n0 · (Q_r, Q_z).
+    """
+    G = np.asarray(u_race, float)
+    az = np.asarray(race_azimuth, float)
+    n = len(rows)
+    if G.shape != (n, az.size, n, az.size, 2):
+        raise FitError(f"u_race: expected shape ({n}, {az.size}, {n}, {az.size}, 2), got {G.shape}")
+    if not np.all(np.isfinite(G)):
+        raise FitError("u_race: contains NaN or infinite values")
+    # channels (s, e) in order s = 0.., e = radial, axial
+    u = np.moveaxis(G, (2, 4), (1, 2)).reshape(n, 2 * n, az.size, az.size)  # (r, ch, j, k)
+    coef = _project(az, az, u, M, K, m0, np.ones(n))
+    channels = tuple((s, e) for s in range(n) for e in (0, 1))
+    return RingModel(M, K, coef, tuple(rows), channels, m0, np.asarray(normals, float),
+                     dict(meta or {}, M=M, K=K, variant="raceway", m0=m0))
 
 
 def fit_report(load_azimuth, profile_azimuth, u_ref, rows, radial_fraction=1.0, Ms=(1, 2, 3, 4, 6, 10),
-               Ks=(2, 4, 8, 12, 16)) -> dict:
-    """Relative RMS reconstruction error of u_ref by the fitted model against M and K.
+               Ks=(2, 4, 8, 16, 24), m0: bool = False) -> dict:
+    """Relative RMS reconstruction error of u_ref by the ring model (paper's shapes, plus the uniform
+    shape with ``m0``) against M and K.
 
     Returns ``{"M": [...], "K": [...], "error": [[e(M, K) ...] ...]}`` with
     e = ||u_fit − u_ref|| / ||u_ref|| over all rows, loads and profile points.
@@ -184,14 +262,14 @@ def fit_report(load_azimuth, profile_azimuth, u_ref, rows, radial_fraction=1.0, 
     frac = np.broadcast_to(np.asarray(radial_fraction, dtype=float), (len(rows),))
     Ms = [m for m in Ms if 2 * m < psi.size]
     Ks = [k for k in Ks if 2 * k < Psi.size]
+    big = fit_ring_model(Psi, psi, u, max(Ms), max(Ks), rows, radial_fraction, m0=m0)
     err = []
     for M in Ms:
-        big = fit_ring_model(Psi, psi, u, M, max(Ks), rows, radial_fraction)
         line = []
         for K in Ks:
             rm = big.truncated(M, K)
-            th = rm.theta(np.arange(len(rows))[:, None], Psi[None, :])  # (n_rows, N_L, 2M)
-            fit = np.einsum("rjm,im->rji", th, shapes(psi, M)) * frac[:, None, None]
+            th = rm.theta(np.arange(len(rows))[:, None], Psi[None, :])[:, :, 0]  # (n_rows, N_L, 2M)
+            fit = np.einsum("rjm,im->rji", th, shapes(psi, M, m0)) * frac[:, None, None]
             line.append(float(np.linalg.norm(fit - u) / np.linalg.norm(u)))
         err.append(line)
-    return {"M": Ms, "K": Ks, "error": err}
+    return {"M": Ms, "K": Ks, "m0": m0, "error": err}

@@ -66,16 +66,17 @@ class FEResults:
             raise RingFileError("FE results hold no u_race (full raceway compliance)")
         return RaceCompliance(self.race_azimuth, self.u_race, dict(self.meta))
 
-    def fit(self, M: int, K: int, bearing_meta: dict | None = None) -> RingModel:
-        """Fit a ring model (eq. 18) from u_ref with M shape orders and Fourier order K."""
+    def fit(self, M: int, K: int, bearing_meta: dict | None = None, m0: bool = True) -> RingModel:
+        """Fit the paper's ring model (eq. 18) from u_ref: M shape orders, Fourier order K, with the
+        uniform shape unless ``m0`` is false (docs/fe-study.md explains why it is on by default)."""
         meta = {
             "format": RING_FORMAT, "version": VERSION, "M": M, "K": K, "rows": list(self.rows),
             "fe": self.meta, "fe_sha256": self.sha256(), "bearing": bearing_meta or {},
             "fit_report": fit_report(self.load_azimuth, self.profile_azimuth, self.u_ref, self.rows,
-                                     np.cos(self.load_angle)),
+                                     np.cos(self.load_angle), m0=m0),
         }
         return fit_ring_model(self.load_azimuth, self.profile_azimuth, self.u_ref, M, K, self.rows,
-                              np.cos(self.load_angle), meta)
+                              np.cos(self.load_angle), meta, m0=m0)
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {"rows": np.array(self.rows), "load_azimuth": self.load_azimuth,
@@ -208,9 +209,11 @@ def save_ring_model(path, ring: RingModel) -> tuple[Path, Path]:
     path = Path(path)
     npz = path.with_suffix(".npz")
     js = path.with_suffix(".json")
-    arrays = {"coef": ring.coef, "rows": np.array(ring.rows), "M": np.array(ring.M), "K": np.array(ring.K)}
+    arrays = {"coef": ring.coef, "rows": np.array(ring.rows), "M": np.array(ring.M), "K": np.array(ring.K),
+              "channels": np.array(ring.channels, dtype=np.int64).reshape(-1, 2), "m0": np.array(ring.m0),
+              "drive": ring.drive}
     meta = dict(ring.meta, format=RING_FORMAT, version=VERSION, M=ring.M, K=ring.K, rows=list(ring.rows),
-                arrays_sha256=_hash_arrays(arrays))
+                m0=ring.m0, arrays_sha256=_hash_arrays(arrays))
 
     def write_npz(tmp):
         with open(tmp, "wb") as f:
@@ -239,7 +242,7 @@ def load_ring_model(path) -> RingModel:
         raise RingFileError(f"{js}: format: expected {RING_FORMAT!r}, got {meta.get('format')!r}")
     try:
         with np.load(npz, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in ("coef", "rows", "M", "K")}
+            arrays = {k: z[k] for k in ("coef", "rows", "M", "K", "channels", "m0", "drive")}
     except KeyError as e:
         raise RingFileError(f"{npz}: missing field {e}") from None
     except (ValueError, OSError) as e:
@@ -248,7 +251,9 @@ def load_ring_model(path) -> RingModel:
         raise RingFileError(f"{js}: arrays_sha256 does not match {npz.name}: the pair was mixed up or edited")
     try:
         return RingModel(int(arrays["M"]), int(arrays["K"]), arrays["coef"],
-                         tuple(str(r) for r in arrays["rows"]), meta)
+                         tuple(str(r) for r in arrays["rows"]),
+                         tuple(tuple(int(v) for v in ch) for ch in arrays["channels"]),
+                         bool(arrays["m0"]), arrays["drive"], meta)
     except FitError as e:
         raise RingFileError(f"{npz}: {e}") from None
 

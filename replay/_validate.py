@@ -173,3 +173,19 @@ def plot_case(result: CaseResult, balls: BallSet, path, models=("reference", "M4
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def interpolation_check(balls: BallSet, race: RaceCompliance, loads=(5e3, 0, 0, 0, 0), n_cage: int = 8) -> dict:
+    """Element-load change of the reference model when its Green's function grid is halved.
+
+    A bound on the interpolation error of the reference at the ball azimuths, to set against the
+    truncation errors (the M-model RMSE) the validation judges.
+    """
+    Z = balls.bearing.rows[0].n_balls
+    cage = np.arange(n_cage) * (2 * np.pi / Z) / n_cage
+    F = np.broadcast_to(np.asarray(loads, float), (n_cage, 5))
+    _, fine = solve_reference(balls, race, F, cage)
+    _, coarse = solve_reference(balls, race.coarsened(), F, cage)
+    d = coarse.state.Q - fine.state.Q
+    return {"loads": dict(zip(LOAD_NAMES, map(float, loads))), "grid_deg": float(np.degrees(race.azimuth[1])),
+            "rmse_N": float(np.sqrt(np.mean(d**2))), "max_N": float(np.abs(d).max())}

@@ -25,10 +25,10 @@ def test_projection_recovers_exact_trig_content():
     rng = np.random.default_rng(0)
     coef = rng.normal(size=(1, 6, 5)) * 1e-9
     rm0 = RingModel(3, 2, coef, ("r",))
-    th = rm0.theta(np.zeros(Psi.size, int), Psi)  # (72, 6)
+    th = rm0.theta(np.zeros(Psi.size, int), Psi)[:, 0]  # (72, 6): one channel
     u = (th @ shapes(psi, 3).T)[None]
     rm = fit_ring_model(Psi, psi, u, 3, 2, ("r",))
-    np.testing.assert_allclose(rm.coef, coef, atol=1e-12 * np.abs(coef).max())
+    np.testing.assert_allclose(rm.coef[:, 0], coef, atol=1e-12 * np.abs(coef).max())
 
 
 def test_fit_converges_in_M_and_K(foundation_u_ref):
@@ -105,7 +105,8 @@ def test_flexible_inverse_equilibrium(ring):
     assert sol.converged.all()
     np.testing.assert_allclose(fs.state.loads, F, atol=1e-9 * np.abs(F).max())
     # the modal equation holds at the solution
-    c = np.einsum("...nj,...n->...j", ring.theta(BALLS.row, fs.state.azimuth), fs.state.Q_r)
+    th = ring.theta(BALLS.row, fs.state.azimuth)[..., 0, :]  # the paper's single radial channel
+    c = np.einsum("...nj,...n->...j", th, fs.state.Q_r)
     np.testing.assert_allclose(fs.modal, c, atol=1e-12)
 
 

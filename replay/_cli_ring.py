@@ -1,0 +1,143 @@
+"""``flexbearing fe``, ``flexbearing fit`` and ``flexbearing validate``: the ring model and its check."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from flexbearing.model import ball_set, bearing_to_dict, hbu3
+
+from . import _progress
+from ._ringfile import default_ring_model, load_fe_results, save_fe_results, save_ring_model
+
+#: Settings of the shipped ring model (replay/data/hbu3_ring.*): see docs/fe-study.md.
+DEFAULT_M, DEFAULT_K = 10, 24
+
+
+def _fe(args) -> int:
+    from . import _truth
+
+    with _progress.bar(5, "FE study") as b:
+        cb = _progress.stage_callback(b)
+        if args.reference:
+            res, _ = _truth.reference_study(progress=cb)
+            for s in _truth.BOLT_SCALES:
+                _truth.reference_study(s, progress=cb, fine=False)
+            _truth.reference_study(1.0, progress=cb, fine=False)
+        else:
+            res = _truth.ring_study(progress=cb, cache=not args.no_cache)
+    if args.out:
+        save_fe_results(args.out, res)
+    summary = {"out": args.out, "n_dofs": res.meta.get("n_dofs"), "timings": res.meta.get("timings"),
+               "rows": list(res.rows), "load_azimuths": int(res.load_azimuth.size),
+               "profile_azimuths": int(res.profile_azimuth.size), "cache": str(_truth.cache_dir())}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        t = summary["timings"] or {}
+        print(f"FE study: {summary['n_dofs']} DOFs, {t.get('total', float('nan')):.1f} s "
+              f"(factorise {t.get('factorize', float('nan')):.1f} s, solve {t.get('solve', float('nan')):.1f} s)")
+        if args.out:
+            print(f"wrote {args.out}")
+    return 0
+
+
+def _fit(args) -> int:
+    fe = load_fe_results(args.fe)
+    if args.variant == "raceway":
+        from flexbearing.model._ring import fit_raceway_model
+
+        if fe.u_race is None:
+            raise ValueError(f"{args.fe}: u_race: the raceway variant needs the full raceway compliance")
+        normals = np.stack([np.cos(fe.load_angle), np.sin(fe.load_angle)], -1)
+        # response to a load along the nominal normal: contract the load-direction axis
+        u_n = np.einsum("rjdske,rd->rjske", fe.u_race, normals)
+        ring = fit_raceway_model(fe.race_azimuth, u_n, normals, args.shapes, args.order, fe.rows,
+                                 meta={"fe": fe.meta, "fe_sha256": fe.sha256(),
+                                       "bearing": bearing_to_dict(hbu3())}, m0=not args.no_m0)
+    else:
+        ring = fe.fit(args.shapes, args.order, bearing_to_dict(hbu3()), m0=not args.no_m0)
+    npz, js = save_ring_model(args.out, ring)
+    rep = ring.meta.get("fit_report")
+    if args.json:
+        print(json.dumps({"npz": str(npz), "json": str(js), "M": ring.M, "K": ring.K, "m0": ring.m0,
+                          "variant": args.variant, "fit_report": rep}, indent=2))
+    else:
+        print(f"ring model M = {ring.M}, K = {ring.K}, uniform shape {'on' if ring.m0 else 'off'}, "
+              f"variant {args.variant}: wrote {npz} and {js}")
+        if rep:
+            print("relative reconstruction error of u_ref (rows M, columns K = "
+                  + ", ".join(map(str, rep["K"])) + "):")
+            for M, line in zip(rep["M"], rep["error"]):
+                print(f"  M = {M:2d}: " + "  ".join(f"{e:.4f}" for e in line))
+    return 0
+
+
+def _validate(args) -> int:
+    from . import _truth, _validate
+
+    balls = ball_set(hbu3())
+    ring = default_ring_model()
+    with _progress.bar(len(_validate.CASES) + 1, "validate") as b:
+        race = _truth.reference_study(progress=_progress.stage_callback(b))[0].race_compliance()
+        results = _validate.run_validation(
+            balls, ring, race, progress=lambda i, n, name: (b.update(1), b.set_description(name)))
+    doc = _validate.to_json(results)
+    doc["ring_model"] = {"M": ring.M, "K": ring.K, "m0": ring.m0,
+                         "variant": ring.meta.get("variant", "profile")}
+    doc["reference_interpolation"] = _validate.interpolation_check(balls, race)
+    if args.plots:
+        out = Path(args.plots)
+        out.mkdir(parents=True, exist_ok=True)
+        _validate.plot_case(results[2], balls, out / "fig6_radial_5kN.png")
+        _validate.plot_case(results[4], balls, out / "fig7_combined.png")
+        doc["plots"] = [str(out / "fig6_radial_5kN.png"), str(out / "fig7_combined.png")]
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        print(_validate.format_table(results))
+        ic = doc["reference_interpolation"]
+        print(f"\nreference Green's function interpolation: element loads change by "
+              f"{ic['rmse_N']:.2f} N RMS (max {ic['max_N']:.2f} N) when the grid is halved")
+        if args.plots:
+            print("plots: " + ", ".join(doc["plots"]))
+    return 0
+
+
+def add_subcommand(sub) -> None:
+    p = sub.add_parser("fe", help="run the FE study of the outer ring (cached)",
+                       description="Run the finite-element study of the built-in HBU3 outer ring "
+                       "(docs/fe-study.md) and write its results file (docs/fe-results-format.md).")
+    p.add_argument("--out", metavar="FE.npz", help="write the FE results file here")
+    p.add_argument("--reference", action="store_true",
+                   help="also compute the reference (fine, direction-resolved) studies the validation "
+                   "and the simulator use, into the cache")
+    p.add_argument("--no-cache", action="store_true", help="recompute even if cached")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(handler=_fe)
+
+    p = sub.add_parser("fit", help="fit a ring model from FE results (ours or external)",
+                       description="Fit the Fourier compliance of eqs. (14)-(18) from an FE results "
+                       "file and write a ring model (NAME.npz + NAME.json).")
+    p.add_argument("fe", metavar="FE.npz", help="FE results (docs/fe-results-format.md)")
+    p.add_argument("--out", required=True, metavar="RING", help="output ring model (NAME.npz, NAME.json)")
+    p.add_argument("--shapes", type=int, default=DEFAULT_M, metavar="M", help=f"shape orders M (default {DEFAULT_M})")
+    p.add_argument("--order", type=int, default=DEFAULT_K, metavar="K", help=f"Fourier order K (default {DEFAULT_K})")
+    p.add_argument("--no-m0", action="store_true", help="leave out the uniform (m = 0) shape: the paper's set")
+    p.add_argument("--variant", choices=("profile", "raceway"), default="profile",
+                   help="profile: the paper's shared radial reference profile (default); raceway: "
+                   "direction-resolved radial and axial channels per row (needs u_race)")
+    p.add_argument("--json", action="store_true", help="print a JSON summary")
+    p.set_defaults(handler=_fit)
+
+    p = sub.add_parser("validate", help="Tables 3 and 4: rigid and flexible models against the reference",
+                       description="Element-load RMSE of the rigid model and the flexible model with "
+                       "M = 1, 2, 3, 4, 6, 10 against the full-compliance reference model for the load cases "
+                       "of the paper's Tables 3 and 4; plots like Figs. 6 and 7.")
+    p.add_argument("--json", action="store_true", help="print one JSON object (cases with name, loads, rmse)")
+    p.add_argument("--plots", metavar="DIR", help="write Fig. 6/7-style PNG plots here")
+    p.set_defaults(handler=_validate)
+

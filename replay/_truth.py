@@ -1,0 +1,208 @@
+"""The FE studies behind the models, cached on disk, and the truth models of the simulator.
+
+Two FE studies of the built-in HBU3 outer ring (``flexbearing.model._fe``, docs/fe-study.md):
+
+* the **ring-model study** (default mesh, Table 2 grids): the ring model shipped as package data is
+  fitted from it, and the estimators' reduced strain model comes from it;
+* the **reference study** (finer mesh, direction-resolved loads, extra gauge rows ±1 mm axially): the
+  full-compliance reference model that stands in for the paper's BEAST, and the truth of the simulator.
+
+Results are cached as FE-results files (docs/fe-results-format.md) under ``$FLEXBEARING_CACHE`` or
+``~/.cache/flexbearing``, keyed by a hash of every input (geometry, raceways, gauges, settings, code
+version), so they are computed once per machine; ``flexbearing fe --reference`` precomputes them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import logging
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from flexbearing.model import hbu3
+from flexbearing.model import _fe
+from flexbearing.model._reference import RaceCompliance
+from flexbearing.model._strain import GaugeLayout, StrainModel
+
+from ._ringfile import FEResults, load_fe_results, save_fe_results
+
+log = logging.getLogger("flexbearing.replay.truth")
+
+#: Bump when the FE code changes its results, so stale caches are not reused.
+FE_CODE_VERSION = 3
+#: Axial offset of the extra gauge rows of the reference study [m] (gauge-position deviations).
+GAUGE_DZ = 1.0e-3
+#: Bolt-stiffness scales of the sensitivity studies (simulator deviations ±30 %).
+BOLT_SCALES = (0.7, 1.3)
+
+
+def ring_study_settings() -> _fe.FESettings:
+    """Settings of the ring-model study (the shipped ring model is fitted from it)."""
+    return _fe.FESettings()
+
+
+def reference_study_settings() -> _fe.FESettings:
+    """Settings of the reference study: finer mesh (106 k vs 79 k DOFs), direction-resolved loads."""
+    return _fe.FESettings(n_azimuth=96, n_axial=26, direction_resolved=True)
+
+
+def cache_dir() -> Path:
+    """Where FE results are cached."""
+    return Path(os.environ.get("FLEXBEARING_CACHE", Path.home() / ".cache" / "flexbearing"))
+
+
+def _key(*objs) -> str:
+    h = hashlib.sha256(f"fe-v{FE_CODE_VERSION}".encode())
+    for o in objs:
+        h.update(repr(o).encode())
+    return h.hexdigest()[:16]
+
+
+def study_to_results(study: _fe.FEStudy, rows, meta: dict) -> FEResults:
+    """FE study → FE-results container (file format of docs/fe-results-format.md)."""
+    ang = np.arctan2(study.race_normal[:, 1], study.race_normal[:, 0])
+    return FEResults(
+        rows=tuple(rows), load_azimuth=study.load_azimuth, profile_azimuth=study.profile_azimuth,
+        u_ref=study.u_ref, load_angle=ang,
+        race_azimuth=study.race_azimuth if study.u_race_rz is not None else None,
+        u_race=study.u_race_rz, strain_azimuth=study.strain_azimuth, strain=study.strain,
+        gauges=study.gauges, meta=dict(meta, n_dofs=int(study.n_dofs), n_cells=int(study.n_cells),
+                                       timings={k: float(v) for k, v in study.timings.items()},
+                                       strain_rz=study.strain_rz is not None),
+    )
+
+
+def run_study(geometry: _fe.RingGeometry, settings: _fe.FESettings, gauges=None, progress=None,
+              cache: bool = True, extra: dict | None = None) -> tuple[FEResults, np.ndarray | None]:
+    """Run (or load from the cache) an FE study of the HBU3 ring; returns (results, strain_rz)."""
+    raceways = _fe.hbu3_raceways()
+    gauges = _fe.default_gauges(raceways) if gauges is None else np.asarray(gauges, float)
+    key = _key(geometry, settings, raceways, np.round(gauges, 12).tolist())
+    path = cache_dir() / f"fe-{key}.npz"
+    rz_path = cache_dir() / f"fe-{key}-strain_rz.npy"
+    if cache and path.is_file():
+        log.info("FE study from cache %s", path)
+        res = load_fe_results(path)
+        return res, (np.load(rz_path) if rz_path.is_file() else None)
+    study = _fe.run_fe_study(geometry, raceways, gauges, settings, progress=progress)
+    meta = {"tool": "flexbearing.model._fe", "fe_code_version": FE_CODE_VERSION, "key": key,
+            "geometry": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(geometry).items()},
+            "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(settings).items()},
+            **(extra or {})}
+    res = study_to_results(study, [rw.name for rw in raceways], meta)
+    if cache:
+        save_fe_results(path, res)
+        if study.strain_rz is not None:
+            tmp = rz_path.with_suffix(".tmp.npy")
+            np.save(tmp, study.strain_rz)
+            os.replace(tmp, rz_path)
+    return res, study.strain_rz
+
+
+def ring_study(progress=None, cache=True) -> FEResults:
+    """The ring-model study of the built-in geometry."""
+    return run_study(_fe.RingGeometry(), ring_study_settings(), progress=progress, cache=cache)[0]
+
+
+def _reference_gauges() -> np.ndarray:
+    g = _fe.default_gauges(_fe.hbu3_raceways())
+    return np.concatenate([g, g + [0, -GAUGE_DZ], g + [0, GAUGE_DZ]])
+
+
+def reference_study(bolt_scale: float = 1.0, progress=None, fine: bool = True):
+    """Reference study (fine mesh, direction-resolved, gauges at z and z ± 1 mm)."""
+    g = _fe.RingGeometry()
+    if bolt_scale != 1.0:
+        g = dataclasses.replace(g, bolt_k_radial=g.bolt_k_radial * bolt_scale,
+                                bolt_k_tangential=g.bolt_k_tangential * bolt_scale,
+                                bolt_k_axial=g.bolt_k_axial * bolt_scale)
+    s = reference_study_settings() if fine else dataclasses.replace(ring_study_settings(), direction_resolved=True)
+    return run_study(g, s, gauges=_reference_gauges(), progress=progress, extra={"bolt_scale": bolt_scale})
+
+
+@lru_cache(maxsize=2)
+def reference_race(progress=None) -> RaceCompliance:
+    """The full raceway compliance of the reference model (nominal bolts)."""
+    return reference_study(progress=progress)[0].race_compliance()
+
+
+def default_truth_models(progress=None):
+    """The simulator's truth bundle for the built-in HBU3 (see ``replay._simulate.TruthModels``).
+
+    Bolt-stiffness deviations: the fine-mesh Green's function plus the change that the default mesh
+    shows between bolt scales 0.7, 1 and 1.3 (quadratic in the scale). Gauge-position deviations:
+    the influence functions shifted in azimuth, and interpolated linearly between the gauge rows at
+    z − 1 mm, z and z + 1 mm axially.
+    """
+    from ._ringfile import default_ring_model
+    from ._simulate import TruthModels
+
+    bearing = hbu3()
+    res, srz = reference_study(progress=progress)
+    base = res.race_compliance()
+    sens = {}
+    for s in (1.0, *BOLT_SCALES):
+        r, _ = reference_study(s, progress=progress, fine=False)
+        sens[s] = r.u_race
+    lo, mid, hi = sens[BOLT_SCALES[0]], sens[1.0], sens[BOLT_SCALES[1]]
+    s0, s1 = BOLT_SCALES
+
+    def race(scale: float) -> RaceCompliance:
+        if scale == 1.0:
+            return base
+        # quadratic through (s0, lo), (1, mid), (s1, hi), applied as a correction of the fine mesh
+        x = float(scale)
+        l0 = (x - 1) * (x - s1) / ((s0 - 1) * (s0 - s1))
+        l1 = (x - s0) * (x - s1) / ((1 - s0) * (1 - s1))
+        l2 = (x - s0) * (x - 1) / ((s1 - s0) * (s1 - 1))
+        dG = l0 * lo + l1 * mid + l2 * hi - mid
+        return RaceCompliance(base.azimuth, base.G + dG, dict(base.meta, bolt_scale=x))
+
+    n_g = res.gauges.shape[0] // 3
+    layout = default_layout_from(res.gauges[:n_g])
+
+    def strain(scale: float, dpsi, dz) -> StrainModel:
+        dpsi = np.broadcast_to(np.asarray(dpsi, float), (n_g,))
+        dz = np.broadcast_to(np.asarray(dz, float), (n_g,))
+        t = np.clip(dz / GAUGE_DZ, -1.0, 1.0)
+        Grz = srz  # (n_rows, N_S, 2, 3 n_g): [z, z − dz, z + dz]
+        g0, gm, gp = Grz[..., :n_g], Grz[..., n_g:2 * n_g], Grz[..., 2 * n_g:]
+        Gz = g0 + np.where(t < 0, -t * (gm - g0), t * (gp - g0))
+        # azimuth shift: the gauge at ψ_g + dψ sees the influence of a load at Ψ as the nominal
+        # gauge sees a load at Ψ − dψ: resample by periodic cubic interpolation
+        az = res.strain_azimuth
+        out = np.empty_like(Gz)
+        for g in range(n_g):
+            tmp = StrainModel(az, Gz[:, :, 0, g:g + 1], _one_gauge(layout, g))
+            tmp2 = StrainModel(az, Gz[:, :, 1, g:g + 1], _one_gauge(layout, g))
+            rows = np.arange(Gz.shape[0])[:, None] * np.ones((1, az.size), int)
+            out[:, :, 0, g] = tmp.influence(rows, az[None, :] - dpsi[g])[..., 0]
+            out[:, :, 1, g] = tmp2.influence(rows, az[None, :] - dpsi[g])[..., 0]
+        # scale only changes the support: its effect on gauge strain is neglected (documented)
+        normals = np.stack([np.cos(res.load_angle), np.sin(res.load_angle)], -1)
+        G_nom = np.einsum("rsdg,rd->rsg", out, normals)
+        return StrainModel(az, G_nom, layout, out, {"bolt_scale": scale})
+
+    ring_res = ring_study(progress=progress)
+    reduced = StrainModel(ring_res.strain_azimuth, ring_res.strain, default_layout_from(ring_res.gauges))
+    return TruthModels(bearing=bearing, layout=layout, race=race, strain=strain,
+                       ring=default_ring_model(), reduced_strain=reduced,
+                       gauge_radius=_fe.RingGeometry().outer_radius)
+
+
+def default_layout_from(gauges: np.ndarray) -> GaugeLayout:
+    """Gauge layout of an FE study's gauges (azimuth, z); rows by the sign of z (outboard at +z)."""
+    b = hbu3()
+    row = np.where(gauges[:, 1] >= 0, 0, 1)
+    names = tuple(f"{b.rows[r].name}@{np.degrees(a):g}" for a, r in zip(gauges[:, 0], row))
+    return GaugeLayout(gauges[:, 0].copy(), gauges[:, 1].copy(), row, np.full(len(row), 2.0), names)
+
+
+def _one_gauge(layout: GaugeLayout, g: int) -> GaugeLayout:
+    return GaugeLayout(layout.azimuth[g:g + 1], layout.z[g:g + 1], layout.row[g:g + 1],
+                       layout.gauge_factor[g:g + 1], layout.names[g:g + 1])
+
