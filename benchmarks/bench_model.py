@@ -75,6 +75,26 @@ def run() -> list[dict]:
     F = rng.uniform(-1, 1, (1000, 5)) * np.array([10e3, 10e3, 10e3, 3e3, 3e3])
     rows.append({"case": "inverse solve (Newton)", "batch": 1000,
                  "per_s": _rate(lambda: solve_rigid(balls, F), 1000, min_time=1.0)})
+    # Flexible model (eqs. 9, 13-19) with the shipped HBU3 ring model
+    from flexbearing.model._flexible import flexible_state, solve_flexible
+    from flexbearing.replay._ringfile import default_ring_model
+
+    ring = default_ring_model()
+    d_mid = solve_rigid(balls, F1).displacement
+    for M in (4, 6, 10):
+        rm = ring.truncated(M)
+        for n in (1, 1000):
+            d = d_mid if n == 1 else d_mid + rng.normal(size=(n, 5)) * scale * 0.2
+            rows.append({"case": f"flexible M={M} (Newton, converged)", "batch": n,
+                         "per_s": _rate(lambda: flexible_state(balls, rm, d), n)})
+    rm = ring.truncated(6)
+    for method in ("fixed-point", "newton"):
+        fs = flexible_state(balls, rm, d_mid, method=method, tol=1e-6, max_iter=500)
+        rows.append({"case": f"flexible M=6 {method}, {int(fs.iterations)} it", "batch": 1,
+                     "per_s": _rate(lambda: flexible_state(balls, rm, d_mid, method=method, tol=1e-6,
+                                                           max_iter=500), 1)})
+    rows.append({"case": "flexible inverse M=6 (coupled Newton)", "batch": 1,
+                 "per_s": _rate(lambda: solve_flexible(balls, rm, F1), 1)})
     return rows
 
 

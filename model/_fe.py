@@ -364,13 +364,13 @@ class FESettings:
     """
 
     #: Target number of cells around the circumference (max step 2 pi / n).
-    n_azimuth: int = 72
+    n_azimuth: int = 60
     #: Number of cells through the ring wall (bore to outer radius).
-    n_radial: int = 2
+    n_radial: int = 3
     #: Axial resolution: max axial step L / n_axial in the core (from the
     #: lowest to the highest load / gauge / profile line, plus core_margin),
     #: three times that towards the ring ends.
-    n_axial: int = 20
+    n_axial: int = 16
     #: Axial margin of the finely meshed core beyond the outermost line [m].
     core_margin: float = 4.0e-3
     #: Maximum radial cell size in the flange and lugs [m].

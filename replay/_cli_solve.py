@@ -65,11 +65,21 @@ def loads_vector(items: list[str]) -> np.ndarray:
     return F
 
 
-def solve_report(bearing, loads: np.ndarray) -> dict:
-    """Solve and collect the result in the JSON schema of docs/cli.md (SI units)."""
+def solve_report(bearing, loads: np.ndarray, shapes: int = 0, ring=None) -> dict:
+    """Solve and collect the result in the JSON schema of docs/cli.md (SI units).
+
+    ``shapes`` = M > 0 uses the flexible model (eqs. 9, 13–19) with the ring model ``ring`` truncated
+    to M shape orders; 0 is the rigid model.
+    """
     balls = ball_set(bearing)
-    sol = solve_rigid(balls, loads)
-    state = ball_state(balls, sol.displacement)
+    if shapes:
+        from flexbearing.model._flexible import solve_flexible
+
+        sol, fs = solve_flexible(balls, ring.truncated(shapes), loads)
+        state = fs.state
+    else:
+        sol = solve_rigid(balls, loads)
+        state = ball_state(balls, sol.displacement)
     cap = capacity(balls, state)
     notes = []
     if not bool(sol.converged):
@@ -91,8 +101,8 @@ def solve_report(bearing, loads: np.ndarray) -> dict:
         })
     return {
         "bearing": bearing.name,
-        "model": "rigid",
-        "shapes": 0,
+        "model": "flexible" if shapes else "rigid",
+        "shapes": int(shapes),
         "requested": dict(zip(LOAD_NAMES, map(float, loads))),
         "displacement": dict(zip(DISPLACEMENT_NAMES, map(float, sol.displacement))),
         "loads": dict(zip(LOAD_NAMES, map(float, state.loads))),
@@ -140,8 +150,21 @@ def format_report(rep: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     bearing = load_bearing(args.bearing)
     loads = loads_vector(args.load or [])
+    ring = None
+    if args.shapes:
+        if args.shapes < 0:
+            raise ValueError(f"--shapes {args.shapes}: must be >= 0")
+        if args.bearing and not args.ring:
+            raise ValueError("--shapes with --bearing needs --ring RING (a ring model fitted for that bearing)")
+        from ._ringfile import default_ring_model, load_ring_model
+
+        ring = load_ring_model(args.ring) if args.ring else default_ring_model()
+        if args.shapes > ring.M:
+            raise ValueError(f"--shapes {args.shapes}: the ring model has M = {ring.M} at most")
+        if len(ring.rows) != len(bearing.rows):
+            raise ValueError(f"ring model rows {ring.rows} do not match the bearing's {len(bearing.rows)} rows")
     try:
-        rep = solve_report(bearing, loads)
+        rep = solve_report(bearing, loads, args.shapes, ring)
     except EquilibriumError as e:
         raise ValueError(str(e)) from None
     if args.json:
@@ -164,5 +187,9 @@ def add_subcommand(sub) -> None:
                    help="a bearing load, e.g. Fx=5000 (N), Fz=-2kN, Mx=900 (N m), My=0.9kNm; repeatable")
     p.add_argument("--bearing", metavar="FILE.toml", help="bearing description (docs/bearing-config.md); "
                    "default: the built-in HBU3 of the paper's Table 1")
+    p.add_argument("--shapes", type=int, default=0, metavar="M",
+                   help="flexible outer race with M deformation shape orders (eqs. 13-19; the shipped "
+                   "HBU3 ring model or --ring); 0 = rigid (default)")
+    p.add_argument("--ring", metavar="RING", help="ring model file (NAME.npz + NAME.json, from flexbearing fit)")
     p.add_argument("--json", action="store_true", help="print one JSON object in SI units (docs/cli.md)")
     p.set_defaults(handler=run)

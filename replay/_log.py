@@ -257,6 +257,13 @@ class LogMetadata:
                    extra={k: v for k, v in data.items() if k not in known})
 
 
+
+def _usual_permissions(path) -> None:
+    """mkstemp creates files 0600; give a finished output the permissions a plain open() would."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(path, 0o666 & ~umask)
+
 def _strain_factor(units: str, path, topic: str | None = _STRAIN) -> float:
     try:
         return STRAIN_UNITS[units]
@@ -341,6 +348,7 @@ class StrainLogWriter:
             self._file.flush()
             os.fsync(self._file.fileno())
             self._file.close()
+            _usual_permissions(self._tmp)
             os.replace(self._tmp, self.path)
         except BaseException:
             self.abort()
@@ -1563,6 +1571,7 @@ def export_topic_csv(path: str | os.PathLike, topic: str, out_csv: str | os.Path
                     rows += len(blk.t)
                 if header is None:
                     raise MissingTopicError(path, f"topic {topic} has no messages", topic)
+            _usual_permissions(tmp)
             os.replace(tmp, out)
         except BaseException:
             with contextlib.suppress(FileNotFoundError):

@@ -33,7 +33,7 @@ from ._ringfile import FEResults, load_fe_results, save_fe_results
 log = logging.getLogger("flexbearing.replay.truth")
 
 #: Bump when the FE code changes its results, so stale caches are not reused.
-FE_CODE_VERSION = 3
+FE_CODE_VERSION = 4
 #: Axial offset of the extra gauge rows of the reference study [m] (gauge-position deviations).
 GAUGE_DZ = 1.0e-3
 #: Bolt-stiffness scales of the sensitivity studies (simulator deviations ±30 %).
@@ -47,7 +47,7 @@ def ring_study_settings() -> _fe.FESettings:
 
 def reference_study_settings() -> _fe.FESettings:
     """Settings of the reference study: finer mesh (106 k vs 79 k DOFs), direction-resolved loads."""
-    return _fe.FESettings(n_azimuth=96, n_axial=26, direction_resolved=True)
+    return _fe.FESettings(n_azimuth=90, n_radial=3, n_axial=22, direction_resolved=True)
 
 
 def cache_dir() -> Path:

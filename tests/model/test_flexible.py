@@ -139,3 +139,21 @@ def test_batched_flexible_matches_single(ring):
     for i in range(3):
         one = flexible_state(BALLS, ring, d[i], cage[i])
         np.testing.assert_allclose(fs.state.Q[i], one.state.Q, rtol=1e-12, atol=1e-9)
+
+
+def test_hbu3_fixed_point_diverges_newton_converges():
+    """With the shipped HBU3 ring the paper's fixed point diverges (docs/model.md); Newton converges
+    in a few iterations, and both agree where the fixed point converges (the ring half as compliant)."""
+    from flexbearing.replay._ringfile import default_ring_model
+
+    ring = default_ring_model().truncated(6)
+    d = solve_rigid(BALLS, [5e3, -700, 1e3, 200, 900]).displacement
+    nt = flexible_state(BALLS, ring, d)
+    assert nt.converged and nt.iterations <= 8
+    fp = flexible_state(BALLS, ring, d, method="fixed-point", tol=1e-6, max_iter=200)
+    assert not fp.converged
+    half = RingModel(ring.M, ring.K, 0.5 * ring.coef, ring.rows, ring.channels, ring.m0, ring.drive)
+    fp = flexible_state(BALLS, half, d, method="fixed-point", tol=1e-9, max_iter=500)
+    nt = flexible_state(BALLS, half, d, tol=1e-9)
+    assert fp.converged
+    np.testing.assert_allclose(fp.state.Q, nt.state.Q, atol=1e-6)

@@ -105,3 +105,13 @@ def test_console_script_help():
     cmd = [exe] if exe else [sys.executable, "-m", "flexbearing"]
     out = subprocess.run([*cmd, "solve", "--help"], capture_output=True, text=True, check=True).stdout
     assert "--load" in out and "--json" in out and "--bearing" in out
+
+
+def test_solve_flexible_lowers_peak(capsys):
+    _, rigid = _json(capsys, "--load", "Fx=5000")
+    rc, flex = _json(capsys, "--load", "Fx=5000", "--shapes", "6")
+    assert rc == 0 and flex["model"] == "flexible" and flex["shapes"] == 6 and flex["converged"]
+    assert max(flex["rows"][0]["Q"]) < max(rigid["rows"][0]["Q"])
+    assert flex["loads"]["Fx"] == pytest.approx(5000, rel=1e-9)
+    assert main(["solve", "--load", "Fx=5000", "--shapes", "11"]) == 2
+    assert "M = 10 at most" in capsys.readouterr().err

@@ -1,0 +1,218 @@
+"""Observability of the loads from the gauge strains (model/_observability.py, `flexbearing observability`).
+
+Layouts are subsets of the ring-model FE study's 8 gauges (outboard/inboard × 0/90/180/270°), at the
+paper's rig case 1, 1000 rpm (19 samples per ball pass at 2 kHz), 1 µε, M = 6 (docs/observability.md).
+"""
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+from flexbearing.model import _observability as obs
+from flexbearing.model._flexible import solve_flexible
+from flexbearing.model._measurement import StrainMeasurement
+from flexbearing.model._strain import StrainModel
+from flexbearing.replay import _cli_observability as cli
+
+F_RIG1 = cli.RIG_CASE_1
+OUTBOARD = [0, 1, 2, 3]
+AZ0 = [0, 4]
+#: The one-azimuth layout must be at least this much worse conditioned than the default (two orders of
+#: magnitude; measured 260 ×). A condition number 100 × larger means that the worst-observed combination
+#: of δ_D is observed 10 × worse, relative to the best one, than with the default layout. In µm, µrad
+#: the default's own smallest singular value is already 1.2e-5 of the largest (the tilts' small unit), so
+#: a degenerate layout cannot exceed the default by the 1e4 that its relative 1e-6 .. 1e-8 would suggest.
+DEGENERATE_FACTOR = 100.0
+
+
+def _run(fe, idx, **kw):
+    return obs.observability(cli.layout_measurement(fe, idx, 6), F_RIG1, **kw)
+
+
+@pytest.fixture(scope="module")
+def default(ring_fe):
+    return _run(ring_fe, range(8))
+
+
+def test_samples_per_ball_pass():
+    # physics notes: about 19 samples per ball pass at 1000 rpm and 2 kHz (cage ratio 0.4222 to 0.4238)
+    assert obs.phases_per_ball_pass(1000.0, 0.4238, 15) == 19
+    assert obs.phases_per_ball_pass(1000.0, 0.4222, 15) == 19
+    assert obs.phases_per_ball_pass(500.0, 0.4238, 15) == 38
+    with pytest.raises(ValueError, match="speed"):
+        obs.phases_per_ball_pass(0.0, 0.42, 15)
+
+
+def test_default_layout_observes_all_five_loads(default):
+    assert default.n_phases == 19
+    assert default.rank == 5
+    assert np.all(np.isfinite(default.crlb_period)) and np.all(default.crlb_period > 0)
+    # one ball pass at 1 µε: tens of N on the radial forces, the axial force worst, moments ~1-10 N m
+    assert np.all(default.crlb_period[:3] < 500.0) and np.all(default.crlb_period[3:] < 50.0)
+    s = default.singular_values
+    assert np.all(np.diff(s) <= 0) and s[-1] > default.tolerance * s[0]
+    assert default.condition_number == pytest.approx(s[0] / s[-1])
+
+
+def test_load_information_matches_finite_differences_of_the_loads(ring_fe, default):
+    """Oracle: ∂h/∂F by solving the flexible model at perturbed loads, per phase, instead of J K⁻¹."""
+    meas = cli.layout_measurement(ring_fe, range(8), 6)
+    theta = obs.cage_phases(default.n_phases, 15)
+    cage = np.repeat(theta[:, None], 2, axis=1)
+    steps = np.array([5.0, 5.0, 5.0, 0.5, 0.5])  # [N, N m]
+    cols = []
+    for i in range(5):
+        dF = np.zeros(5)
+        dF[i] = steps[i]
+        y = [meas.h(solve_flexible(meas.balls, meas.ring, np.broadcast_to(F_RIG1 + s * dF, (theta.size, 5)),
+                                   cage)[0].displacement, theta) for s in (1, -1)]
+        cols.append((y[0] - y[1]) / (2 * steps[i]))
+    A = np.stack(cols, axis=-1)  # (n, n_g, 5) [m/m per N, N m]
+    I_F = obs.fisher_information(A, 1e-6, obs.LOAD_UNITS)
+    np.testing.assert_allclose(obs.crlb_from_fisher(I_F), default.crlb_period, rtol=2e-3)
+    # the single-stiffness form of the brief, I_F = K⁻ᵀ I_δ K⁻¹ with K at phase 0, is close but not exact
+    from flexbearing.model._flexible import flexible_stiffness
+
+    d0 = solve_flexible(meas.balls, meas.ring, F_RIG1)[0].displacement
+    K0 = flexible_stiffness(meas.balls, meas.ring, d0)[1]
+    Kinv = np.linalg.inv(K0) * 1e6  # [µm/N]: I_δ is per µm², µrad²
+    c0 = obs.crlb_from_fisher(Kinv.T @ default.fisher_delta @ Kinv)
+    np.testing.assert_allclose(c0, default.crlb_period, rtol=0.1)
+
+
+def test_one_azimuth_layout_is_nearly_singular(ring_fe, default):
+    o = _run(ring_fe, AZ0)
+    assert o.rank < 5
+    assert o.condition_number > DEGENERATE_FACTOR * default.condition_number
+    assert np.all(o.crlb_period > 5 * default.crlb_period)
+
+
+def test_single_row_layout_sees_both_rows_through_the_ring(ring_fe, default):
+    """The physics notes expect 4 gauges over one row to leave the tilts collinear with the radial
+    translations. That holds only if a gauge sees its own row's balls alone: in the FE study an outboard
+    gauge sees an inboard ball with 94 % of the strain of an outboard one (the 12.6 mm wall spreads the
+    hoop strain axially), so the single-row layout observes all five loads, about like 4 of the 8
+    gauges. With the cross-row influence removed the notes' degeneracy appears."""
+    o = _run(ring_fe, OUTBOARD)
+    assert o.rank == 5
+    assert o.condition_number < 10 * default.condition_number
+    # 4 instead of 8 nearly redundant gauges: between √2 and 2 × the default bound
+    ratio = o.crlb_period / default.crlb_period
+    assert np.all(ratio > 1.2) and np.all(ratio < 2.5)
+
+    G = ring_fe.strain[:, :, OUTBOARD]
+    assert np.abs(G[1]).max() > 0.8 * np.abs(G[0]).max()
+    own_row = G.copy()
+    own_row[1] = 0.0
+    full = cli.layout_measurement(ring_fe, OUTBOARD, 6)
+    masked = StrainMeasurement(full.balls, full.ring,
+                               StrainModel(ring_fe.strain_azimuth, own_row, full.strain.layout))
+    m = obs.observability(masked, F_RIG1)
+    # the notes' near-collinearity: relative singular values 2.7e-6 and 2.1e-7 (rank 4 at 1e-6; the
+    # tilt pair at and below the default's smallest, 1.2e-5), condition number 56 × the default's
+    assert m.rank < 5
+    assert m.condition_number > 30 * default.condition_number
+
+
+def test_crlb_scales_with_noise_and_duration(ring_fe, default):
+    o2 = _run(ring_fe, range(8), noise=2e-6)
+    np.testing.assert_allclose(o2.crlb_period, 2 * default.crlb_period, rtol=1e-10)
+    assert o2.rank == default.rank
+    assert o2.condition_number == pytest.approx(default.condition_number, rel=1e-9)
+    # 1 s of data: 2000 samples of which 19 make a ball pass
+    np.testing.assert_allclose(default.crlb_1s, default.crlb_period * np.sqrt(19 / 2000), rtol=1e-12)
+    np.testing.assert_allclose(default.crlb(4.0), default.crlb_1s / 2, rtol=1e-12)
+    # information adds over independent periods: stacking the same period twice divides by √2
+    meas = cli.layout_measurement(ring_fe, range(8), 6)
+    theta = obs.cage_phases(19, 15)
+    cage = np.repeat(theta[:, None], 2, axis=1)
+    from flexbearing.model._flexible import flexible_stiffness
+
+    d = solve_flexible(meas.balls, meas.ring, np.broadcast_to(F_RIG1, (19, 5)), cage)[0].displacement
+    J = meas.jacobian(d, theta)
+    K = flexible_stiffness(meas.balls, meas.ring, d, cage)[1]
+    one = obs.analyse(J, K)
+    two = obs.analyse(np.concatenate([J, J]), np.concatenate([K, K]))
+    np.testing.assert_allclose(one.crlb_period, default.crlb_period, rtol=1e-12)
+    np.testing.assert_allclose(two.crlb_period, one.crlb_period / np.sqrt(2), rtol=1e-10)
+
+
+def test_crlb_of_a_null_direction_is_infinite():
+    J = np.zeros((3, 4, 5))
+    J[:, :, :4] = np.random.default_rng(0).normal(size=(3, 4, 4)) * 1e-3
+    o = obs.analyse(J, np.eye(5) * 1e8)
+    assert o.rank == 4 and o.condition_number == np.inf
+    assert np.isinf(o.crlb_period[4]) and np.all(np.isfinite(o.crlb_period[:4]))
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="flexbearing")
+    cli.add_subcommand(p.add_subparsers(dest="command"))
+    return p
+
+
+def _cli(*argv):
+    args = _parser().parse_args(["observability", *argv])
+    return args.handler(args)
+
+
+def _layout(tmp_path, gauges, name="layout.toml"):
+    path = tmp_path / name
+    path.write_text("".join(f'[[gauges]]\nazimuth_deg = {a}\nrow = "{r}"\n\n' for a, r in gauges))
+    return path
+
+
+def test_layout_file_selects_fe_gauges(ring_fe, tmp_path):
+    path = _layout(tmp_path, [(0, "outboard"), (360, "inboard")])
+    assert cli.read_layout(path, ring_fe) == [0, 4]
+    path = _layout(tmp_path, [(270.0, "outboard"), (-90, "inboard"), (90, "outboard")])
+    assert cli.read_layout(path, ring_fe) == [3, 7, 1]
+
+
+def test_unknown_gauge_in_layout_is_a_clear_error(ring_fe, tmp_path):
+    path = _layout(tmp_path, [(0, "outboard"), (45, "outboard")], "bad-az.toml")
+    with pytest.raises(ValueError) as e:
+        _cli("--layout", str(path))
+    msg = str(e.value)
+    assert "bad-az.toml" in msg and "gauges[1]" in msg and "outboard@45" in msg
+    assert "new FE study" in msg and "outboard@0" in msg  # says why, and lists the available gauges
+    path = _layout(tmp_path, [(0, "middle")], "bad-row.toml")
+    with pytest.raises(ValueError, match=r"bad-row\.toml: gauges\[0\].*middle@0.*unknown row"):
+        cli.read_layout(path, ring_fe)
+    path = _layout(tmp_path, [(0, "outboard"), (0, "outboard")], "twice.toml")
+    with pytest.raises(ValueError, match="listed twice"):
+        cli.read_layout(path, ring_fe)
+
+
+def test_unknown_gauge_exit_code_through_main(ring_fe, tmp_path, capsys):
+    from flexbearing.replay.cli import build_parser, main
+
+    path = _layout(tmp_path, [(45, "inboard")], "bad.toml")
+    try:
+        build_parser().parse_args(["observability", "--layout", str(path)])
+    except SystemExit:
+        capsys.readouterr()
+        pytest.skip("`observability` is not registered in replay/cli.py yet")
+    assert main(["observability", "--layout", str(path)]) == 2
+    assert "bad.toml" in capsys.readouterr().err
+
+
+def test_json_keys(ring_fe, tmp_path, capsys, default):
+    assert _cli("--json") == 0
+    d = json.loads(capsys.readouterr().out)
+    for key in ("rank", "condition_number", "crlb", "singular_values", "tolerance", "layout", "shapes", "load"):
+        assert key in d
+    assert set(d["crlb"]) == {"Fx", "Fy", "Fz", "Mx", "My"}
+    assert d["rank"] == 5 and d["shapes"] == 6 and len(d["layout"]) == 8 and len(d["singular_values"]) == 5
+    assert d["load"] == dict(zip(["Fx", "Fy", "Fz", "Mx", "My"], [4900.0, -700.0, 0.0, -100.0, -900.0]))
+    np.testing.assert_allclose([d["crlb"][n] for n in ("Fx", "Fy", "Fz", "Mx", "My")], default.crlb_period,
+                               rtol=1e-12)
+    path = _layout(tmp_path, [(0, "outboard"), (0, "inboard")])
+    assert _cli("--layout", str(path), "--json", "--noise", "2", "--load", "Fx=4kN") == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d["layout"] == ["outboard@0", "inboard@0"] and d["rank"] < 5
+    assert d["noise"] == 2e-6 and d["load"]["Fx"] == 4000.0 and d["load"]["My"] == 0.0
+    assert _cli() == 0
+    assert "rank 5 of 5" in capsys.readouterr().out

@@ -1,0 +1,107 @@
+"""Ring-model and FE-results files: the shipped model regenerates, external files fit, bad files fail."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexbearing.replay._cli_ring import DEFAULT_K, DEFAULT_M
+from flexbearing.replay._ringfile import (
+    FEResults,
+    RingFileError,
+    default_ring_model,
+    load_fe_results,
+    load_ring_model,
+    save_fe_results,
+    save_ring_model,
+)
+from flexbearing.replay.cli import main
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "fe-example.npz"
+
+
+def test_shipped_ring_model_regenerates(ring_fe, tmp_path):
+    """`flexbearing fe` + `flexbearing fit` reproduce the shipped HBU3 ring model to 1e-10 relative."""
+    shipped = default_ring_model()
+    assert (shipped.M, shipped.K, shipped.m0) == (DEFAULT_M, DEFAULT_K, True)
+    fe_path = tmp_path / "fe.npz"
+    save_fe_results(fe_path, ring_fe)
+    assert main(["fit", str(fe_path), "--out", str(tmp_path / "ring")]) == 0
+    regen = load_ring_model(tmp_path / "ring")
+    scale = np.abs(shipped.coef).max()
+    assert np.abs(regen.coef - shipped.coef).max() <= 1e-10 * scale
+    assert regen.channels == shipped.channels and regen.rows == shipped.rows
+
+
+def test_fe_command_writes_results(ring_fe, tmp_path, capsys):
+    out = tmp_path / "fe.npz"
+    assert main(["fe", "--out", str(out), "--json"]) == 0  # from the session cache
+    back = load_fe_results(out)
+    np.testing.assert_array_equal(back.u_ref, ring_fe.u_ref)
+    assert back.u_ref.shape == (2, 72, 120) and back.strain.shape == (2, 360, 8)
+
+
+def test_roundtrip_and_hash(ring_fe, tmp_path):
+    rm = ring_fe.fit(6, 12)
+    npz, js = save_ring_model(tmp_path / "r", rm)
+    back = load_ring_model(tmp_path / "r")
+    np.testing.assert_array_equal(back.coef, rm.coef)
+    # a mixed-up pair is detected
+    other = ring_fe.fit(4, 12)
+    save_ring_model(tmp_path / "o", other)
+    (tmp_path / "o.json").replace(js)
+    with pytest.raises(RingFileError, match="arrays_sha256 does not match"):
+        load_ring_model(tmp_path / "r")
+
+
+def test_example_file_fits():
+    """The shipped external-format example fits a ring model that reproduces its own u_ref."""
+    fe = load_fe_results(EXAMPLE)
+    rm = fe.fit(4, 8)
+    assert rm.coef.shape == (2, 1, 9, 17)
+    from flexbearing.model._ring import shapes
+
+    th = rm.theta(np.zeros(fe.load_azimuth.size, int), fe.load_azimuth)[:, 0]
+    u = th @ shapes(fe.profile_azimuth, 4, True).T * np.cos(fe.load_angle[0])
+    err = np.linalg.norm(u - fe.u_ref[0]) / np.linalg.norm(fe.u_ref[0])
+    assert err < 0.1
+
+
+def _bad(tmp_path, **changes):
+    fe = load_fe_results(EXAMPLE)
+    arrays = fe.arrays()
+    for k, v in changes.items():
+        if v is None:
+            arrays.pop(k)
+        else:
+            arrays[k] = v
+    p = tmp_path / "bad.npz"
+    np.savez(p, **arrays)
+    return p, fe
+
+
+@pytest.mark.parametrize("change,pattern", [
+    (lambda fe: {"u_ref": fe.u_ref[:1]}, r"bad.npz: u_ref: expected shape .* \(a row missing\?\)"),
+    (lambda fe: {"u_ref": fe.u_ref[:, :, :-1]}, r"bad.npz: u_ref: expected shape"),
+    (lambda fe: {"profile_azimuth": fe.profile_azimuth ** 1.05}, r"bad.npz: profile_azimuth: must be a uniform grid"),
+    (lambda fe: {"load_azimuth": None}, r"bad.npz: missing field\(s\) load_azimuth"),
+    (lambda fe: {"load_angle": fe.load_angle[:1]}, r"bad.npz: load_angle: expected one angle per row"),
+    (lambda fe: {"strain": fe.strain[:, :, :3]}, r"bad.npz: strain: expected shape"),
+    (lambda fe: {"u_ref": np.where(fe.u_ref > 0, np.nan, fe.u_ref)}, r"bad.npz: u_ref: contains NaN"),
+])
+def test_malformed_fe_files(tmp_path, change, pattern, capsys):
+    fe = load_fe_results(EXAMPLE)
+    p, _ = _bad(tmp_path, **change(fe))
+    with pytest.raises(RingFileError, match=pattern):
+        load_fe_results(p)
+    assert main(["fit", str(p), "--out", str(tmp_path / "x")]) == 2
+    assert "bad.npz" in capsys.readouterr().err
+
+
+def test_not_an_npz(tmp_path):
+    p = tmp_path / "x.npz"
+    p.write_text("hello")
+    with pytest.raises(RingFileError, match="x.npz: not an .npz file"):
+        load_fe_results(p)
+    with pytest.raises(RingFileError, match="no such file"):
+        load_fe_results(tmp_path / "missing.npz")
