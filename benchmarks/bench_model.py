@@ -95,14 +95,42 @@ def run() -> list[dict]:
                                                            max_iter=500), 1)})
     rows.append({"case": "flexible inverse M=6 (coupled Newton)", "batch": 1,
                  "per_s": _rate(lambda: solve_flexible(balls, rm, F1), 1)})
+    # Strain observation model (tabulated FE influence, 8 gauges) and the full measurement function
+    from flexbearing.model._measurement import StrainMeasurement
+    from flexbearing.model._strain import StrainModel
+    from flexbearing.replay import _truth
+
+    fe = _truth.ring_study()
+    sm = StrainModel(fe.strain_azimuth, fe.strain, _truth.default_layout_from(fe.gauges))
+    st = ball_state(balls, d_mid)
+    meas = StrainMeasurement(balls, rm, sm)
+    for n in (1, 15, 1000):
+        psi = st.azimuth + (rng.uniform(0, 0.4, (n, 1)) if n > 1 else 0.0)
+        Q = np.broadcast_to(st.Q, psi.shape)
+        rows.append({"case": "strain model (8 gauges)", "batch": n,
+                     "per_s": _rate(lambda: sm.strain(balls.row, psi, Q), n)})
+        d = d_mid if n == 1 else d_mid + rng.normal(size=(n, 5)) * scale * 0.2
+        rows.append({"case": "h(δ, cage): flexible M=6 + strain", "batch": n,
+                     "per_s": _rate(lambda: meas.h(d), n)})
     return rows
+
+
+def fe_timing() -> list[dict]:
+    """One uncached run of the default FE study (the ring-model study)."""
+    from flexbearing.replay import _truth
+
+    t0 = time.perf_counter()
+    res = _truth.ring_study(cache=False)
+    return [{"case": f"FE study, default mesh ({res.meta['n_dofs']} DOFs)", "batch": 1,
+             "per_s": 1.0 / (time.perf_counter() - t0)}]
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--fe", action="store_true", help="also time one uncached FE study (about a minute)")
     args = ap.parse_args(argv)
-    rows = run()
+    rows = run() + (fe_timing() if args.fe else [])
     if args.json:
         print(json.dumps({"rows": rows}, indent=2))
         return 0

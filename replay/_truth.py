@@ -142,19 +142,25 @@ def default_truth_models(progress=None):
     from ._simulate import TruthModels
 
     bearing = hbu3()
-    res, srz = reference_study(progress=progress)
-    base = res.race_compliance()
-    sens = {}
-    for s in (1.0, *BOLT_SCALES):
-        r, _ = reference_study(s, progress=progress, fine=False)
-        sens[s] = r.u_race
-    lo, mid, hi = sens[BOLT_SCALES[0]], sens[1.0], sens[BOLT_SCALES[1]]
-    s0, s1 = BOLT_SCALES
+    cached: dict = {}
+
+    def _reference():
+        # computed on first use: a twin experiment (--truth-model reduced) never needs it
+        if not cached:
+            res, srz = reference_study(progress=progress)
+            cached["res"], cached["srz"], cached["base"] = res, srz, res.race_compliance()
+            cached["sens"] = {s: reference_study(s, progress=progress, fine=False)[0].u_race
+                              for s in (1.0, *BOLT_SCALES)}
+        return cached
 
     def race(scale: float) -> RaceCompliance:
+        c = _reference()
+        base = c["base"]
         if scale == 1.0:
             return base
         # quadratic through (s0, lo), (1, mid), (s1, hi), applied as a correction of the fine mesh
+        s0, s1 = BOLT_SCALES
+        lo, mid, hi = c["sens"][s0], c["sens"][1.0], c["sens"][s1]
         x = float(scale)
         l0 = (x - 1) * (x - s1) / ((s0 - 1) * (s0 - s1))
         l1 = (x - s0) * (x - s1) / ((1 - s0) * (1 - s1))
@@ -162,33 +168,32 @@ def default_truth_models(progress=None):
         dG = l0 * lo + l1 * mid + l2 * hi - mid
         return RaceCompliance(base.azimuth, base.G + dG, dict(base.meta, bolt_scale=x))
 
-    n_g = res.gauges.shape[0] // 3
-    layout = default_layout_from(res.gauges[:n_g])
+    ring_res = ring_study(progress=progress)
+    layout = default_layout_from(ring_res.gauges)
+    n_g = layout.n
 
     def strain(scale: float, dpsi, dz) -> StrainModel:
+        c = _reference()
+        res, srz = c["res"], c["srz"]
         dpsi = np.broadcast_to(np.asarray(dpsi, float), (n_g,))
         dz = np.broadcast_to(np.asarray(dz, float), (n_g,))
         t = np.clip(dz / GAUGE_DZ, -1.0, 1.0)
-        Grz = srz  # (n_rows, N_S, 2, 3 n_g): [z, z − dz, z + dz]
-        g0, gm, gp = Grz[..., :n_g], Grz[..., n_g:2 * n_g], Grz[..., 2 * n_g:]
+        g0, gm, gp = srz[..., :n_g], srz[..., n_g:2 * n_g], srz[..., 2 * n_g:]  # z, z − 1 mm, z + 1 mm
         Gz = g0 + np.where(t < 0, -t * (gm - g0), t * (gp - g0))
-        # azimuth shift: the gauge at ψ_g + dψ sees the influence of a load at Ψ as the nominal
-        # gauge sees a load at Ψ − dψ: resample by periodic cubic interpolation
+        # the gauge at ψ_g + dψ sees a load at Ψ as the nominal gauge sees one at Ψ − dψ
         az = res.strain_azimuth
         out = np.empty_like(Gz)
+        rows = np.repeat(np.arange(Gz.shape[0])[:, None], az.size, axis=1)
         for g in range(n_g):
-            tmp = StrainModel(az, Gz[:, :, 0, g:g + 1], _one_gauge(layout, g))
-            tmp2 = StrainModel(az, Gz[:, :, 1, g:g + 1], _one_gauge(layout, g))
-            rows = np.arange(Gz.shape[0])[:, None] * np.ones((1, az.size), int)
-            out[:, :, 0, g] = tmp.influence(rows, az[None, :] - dpsi[g])[..., 0]
-            out[:, :, 1, g] = tmp2.influence(rows, az[None, :] - dpsi[g])[..., 0]
-        # scale only changes the support: its effect on gauge strain is neglected (documented)
+            for d in range(2):
+                one = StrainModel(az, Gz[:, :, d, g:g + 1], _one_gauge(layout, g))
+                out[:, :, d, g] = one.influence(rows, az[None, :] - dpsi[g])[..., 0]
+        # the bolt-stiffness scale changes the support; its effect on the gauge strain is neglected
         normals = np.stack([np.cos(res.load_angle), np.sin(res.load_angle)], -1)
         G_nom = np.einsum("rsdg,rd->rsg", out, normals)
         return StrainModel(az, G_nom, layout, out, {"bolt_scale": scale})
 
-    ring_res = ring_study(progress=progress)
-    reduced = StrainModel(ring_res.strain_azimuth, ring_res.strain, default_layout_from(ring_res.gauges))
+    reduced = StrainModel(ring_res.strain_azimuth, ring_res.strain, layout)
     return TruthModels(bearing=bearing, layout=layout, race=race, strain=strain,
                        ring=default_ring_model(), reduced_strain=reduced,
                        gauge_radius=_fe.RingGeometry().outer_radius)
