@@ -136,6 +136,9 @@ def main(argv=None) -> int:
         return 0
     print(f"{'case':34s} {'batch':>6s} {'evaluations/s':>15s} {'µs/evaluation':>14s}")
     for r in rows:
+        if r["per_s"] < 1.0:  # whole studies: seconds are the readable unit
+            print(f"{r['case']:34s} {r['batch']:6d} {'':15s} {1.0 / r['per_s']:12.1f} s")
+            continue
         print(f"{r['case']:34s} {r['batch']:6d} {r['per_s']:15.0f} {1e6 / r['per_s']:14.2f}")
     return 0
 
