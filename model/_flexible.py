@@ -31,7 +31,7 @@ import numpy as np
 
 from ._bearing import BallSet
 from ._inverse import EquilibriumError, Solution, check_free_loads, default_free, load_units, newton, reference_radius
-from ._rigid import BallState, ball_state, contact_law, generalised_forces, kinematics
+from ._rigid import BallState, ball_state, broadcast_kinematics, contact_law, generalised_forces, kinematics
 from ._ring import RingModel, shapes
 
 Method = Literal["newton", "fixed-point"]
@@ -87,13 +87,7 @@ def flexible_state(
     warm-starts the modal coordinates (..., n_c) [m]. ``max_iter`` bounds the iterations (a fixed
     count when ``tol`` is 0).
     """
-    delta = np.asarray(delta, dtype=float)
-    psi, Jr, Jz = kinematics(balls, cage_angle)
-    batch = np.broadcast_shapes(delta.shape[:-1], psi.shape[:-1])
-    delta = np.broadcast_to(delta, batch + (5,))
-    psi = np.broadcast_to(psi, batch + psi.shape[-1:])
-    Jr = np.broadcast_to(Jr, batch + Jr.shape[-2:])
-    Jz = np.broadcast_to(Jz, batch + Jz.shape[-2:])
+    delta, psi, Jr, Jz, batch = broadcast_kinematics(balls, delta, cage_angle)
     nc = ring.n_coords
     if nc == 0:
         st = ball_state(balls, delta, cage_angle)

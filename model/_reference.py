@@ -31,7 +31,7 @@ import numpy as np
 
 from ._bearing import BallSet
 from ._inverse import Solution, check_free_loads, default_free, load_units, newton, raise_unconverged, reference_radius
-from ._rigid import BallState, contact_law, generalised_forces, kinematics
+from ._rigid import BallState, broadcast_kinematics, contact_law, generalised_forces
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,11 +158,7 @@ def reference_state(balls: BallSet, race: RaceCompliance, delta, cage_angle=0.0,
 
     Newton on U − C q(U) = 0; converged when the implied load change Σ|ΔQ| ≤ ``tol`` [N].
     """
-    delta = np.asarray(delta, float)
-    psi, Jr, Jz = kinematics(balls, cage_angle)
-    batch = np.broadcast_shapes(delta.shape[:-1], psi.shape[:-1])
-    delta = np.broadcast_to(delta, batch + (5,))
-    psi = np.broadcast_to(psi, batch + psi.shape[-1:])
+    delta, psi, Jr, Jz, batch = broadcast_kinematics(balls, delta, cage_angle)
     C = race.matrix(balls.row, psi).reshape(batch + (2 * balls.n, 2 * balls.n))
     N2 = 2 * balls.n
     U = np.zeros(batch + (balls.n, 2)) if u0 is None else np.array(np.broadcast_to(u0, batch + (balls.n, 2)))
@@ -199,12 +195,7 @@ def solve_reference(balls: BallSet, race: RaceCompliance, loads, cage_angle=0.0,
     xu5, fu5 = load_units(reference_radius(balls))
     xu = np.concatenate([xu5, np.full(N2, 1e-6)])
     ru = np.concatenate([fu5, np.full(N2, 1e-6)])
-    psi, Jr, Jz = kinematics(balls, cage_angle)
-    batch = np.broadcast_shapes(F.shape[:-1], psi.shape[:-1])
-    F = np.broadcast_to(F, batch + (5,))
-    psi_b = np.broadcast_to(psi, batch + psi.shape[-1:])
-    Jr = np.broadcast_to(Jr, batch + Jr.shape[-2:])
-    Jz = np.broadcast_to(Jz, batch + Jz.shape[-2:])
+    F, psi_b, Jr, Jz, batch = broadcast_kinematics(balls, F, cage_angle)
     C = race.matrix(balls.row, psi_b).reshape(batch + (N2, N2))
     def fun(x):
         d, U = x[..., :5], x[..., 5:].reshape(x.shape[:-1] + (balls.n, 2))

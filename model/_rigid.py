@@ -87,6 +87,18 @@ def kinematics(balls: BallSet, cage_angle=0.0):
     return psi, Jr, Jz
 
 
+def broadcast_kinematics(balls: BallSet, vec, cage_angle=0.0):
+    """:func:`kinematics` with ψ, J_r, J_z and ``vec`` (..., k) broadcast to one batch shape.
+
+    Returns ``(vec, psi, Jr, Jz, batch)``: the shared set-up of every batched solve.
+    """
+    vec = np.asarray(vec, dtype=float)
+    psi, Jr, Jz = kinematics(balls, cage_angle)
+    batch = np.broadcast_shapes(vec.shape[:-1], psi.shape[:-1])
+    return (np.broadcast_to(vec, batch + vec.shape[-1:]), np.broadcast_to(psi, batch + psi.shape[-1:]),
+            np.broadcast_to(Jr, batch + Jr.shape[-2:]), np.broadcast_to(Jz, batch + Jz.shape[-2:]), batch)
+
+
 class Contact(NamedTuple):
     """Contact law of eqs. (1)–(5) evaluated per ball, (..., N) each."""
 
