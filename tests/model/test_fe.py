@@ -84,15 +84,14 @@ def test_patch_load_is_exactly_one_newton_along_normal(default):
 
 
 # ---------------------------------------------------------------- default study
-def test_default_study_shapes_units_and_speed(default):
+def test_default_study_shapes_and_units(default):
     g, rws, gg, s, model, st = default
     assert st.u_ref.shape == (2, 72, 120)                  # Table 2: 5 deg, 3 deg
     assert st.u_race.shape == (2, 144, 2, 144, 2)
     assert st.strain.shape == (2, 360, 8)
     assert st.profile_radius == pytest.approx(39.42e-3)
-    # 60 s target measured at ~40 s on an idle 2-core machine; the guard is
-    # loose because other jobs share the cores (up to 132 s seen under load)
-    assert st.timings["total"] < 240.0, st.timings
+    # speed is measured by `python benchmarks/bench_model.py --fe`, not asserted here
+    assert set(st.timings) >= {"mesh", "assemble", "factorize", "solve", "post", "total"}
 
 
 def test_ovalisation_and_lug_stiffening(default):
