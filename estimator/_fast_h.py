@@ -1,0 +1,383 @@
+"""Compiled measurement function h(δ_D, cage angle) for the UKF's sigma points (numba).
+
+Same equations as :class:`flexbearing.model._measurement.StrainMeasurement.h` (flexible model, Newton
+branch of :func:`flexbearing.model._flexible.flexible_state`, then the tabulated strain influence):
+
+    ψ_n = ψ0_n + θ_cage,  u_r,n = φ(ψ_n)·c,  d = (R_i − R_o − u_r, Z_i − Z_o) + J_n δ_D
+    Q_n = K_n max(|d| − A, 0)^{3/2},  q_n = w_r Q_n n_r + w_z Q_n n_z
+    Newton on G(c) = c − Σ_n Θ_row(n)(ψ_n) q_n with ∂G/∂c = I + Σ_n a_n Θ_n φ_nᵀ,
+    a_n = w_r k_rr,n + w_z k_rz,n,  stop when Σ_n |dQ_n n_r,n φ_n·Δc| ≤ tol (or after ``n_iter`` steps)
+    ε_g = Σ_n G_g(row_n, ψ_n) Q_n  (per-interval cubic of ``StrainModel._coef``)
+
+Only the paper's single shared radial channel (``channels == ((-1, 0),)``), with or without the uniform
+shape, is supported; the rigid model (no shapes) is the special case n_c = 0.
+
+Θ(ψ) is evaluated by its Fourier series (exact, the default) with sin/cos by angle-addition recurrences,
+or, with ``theta="table"``, interpolated from a periodic-cubic (Catmull–Rom) table on a fine azimuth grid
+(an approximation; :meth:`FastStrainMeasurement.theta_table_error` reports it). Per-sigma-point
+quantities that depend only on the cage angle (ψ, φ, Θ, the strain influence) are reused when consecutive
+sigma points share the cage angle (the UKF's sigma points mostly do). Optionally (``shared_jacobian``) the
+Newton matrix of sigma point 0 is factored once and reused as a chord iteration by the other sigma points.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from flexbearing.model._measurement import StrainMeasurement
+from flexbearing.model._ring import SHARED_RADIAL
+
+
+@nb.njit(cache=True, fastmath=False)
+def _angle_terms(c1, s1, M, m0, K, az_phi, az_four):
+    """φ(ψ) = [1]? ++ sin mψ ++ cos mψ into ``az_phi``; [cos kψ, sin kψ]_{k=1..K} into ``az_four``."""
+    off = 1 if m0 else 0
+    if m0:
+        az_phi[0] = 1.0
+    L = M if M > K else K
+    ck = c1
+    sk = s1
+    for k in range(1, L + 1):
+        if k <= M:
+            az_phi[off + k - 1] = sk
+            az_phi[off + M + k - 1] = ck
+        if k <= K:
+            az_four[k - 1] = ck
+            az_four[K + k - 1] = sk
+        cn = ck * c1 - sk * s1
+        sk = sk * c1 + ck * s1
+        ck = cn
+
+
+@nb.njit(cache=True, fastmath=False)
+def _geometry(cage, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp):
+    """Cage-angle-only quantities for every ball: cos/sin ψ, φ(ψ), Θ(ψ) and the strain influence."""
+    N = az0.shape[0]
+    n_sh = Phi.shape[1]
+    n_s = scoef.shape[1]
+    n_g = scoef.shape[2]
+    step = 2.0 * math.pi / n_s
+    for n in range(N):
+        psi = az0[n] + cage
+        r = row[n]
+        c1 = math.cos(psi)
+        s1 = math.sin(psi)
+        Cs[n] = c1
+        Sn[n] = s1
+        _angle_terms(c1, s1, M, m0, K, phi_tmp, four)
+        for i in range(n_sh):
+            Phi[n, i] = phi_tmp[i]
+        if n_sh > 0:
+            if use_tab:
+                nt = tab.shape[1]
+                u = (psi / (2.0 * math.pi / nt)) % nt
+                j = int(math.floor(u))
+                if j > nt - 1:
+                    j = nt - 1
+                t = u - j
+                for i in range(n_sh):
+                    T[n, i] = tab[r, j, i, 0] + t * (tab[r, j, i, 1] + t * (tab[r, j, i, 2] + t * tab[r, j, i, 3]))
+            else:
+                for i in range(n_sh):
+                    acc = 0.5 * coef[r, i, 0]
+                    for k in range(K):
+                        acc += coef[r, i, 1 + k] * four[k] + coef[r, i, 1 + K + k] * four[K + k]
+                    T[n, i] = acc
+        # strain influence (StrainModel.influence)
+        u = (psi / step) % n_s
+        j = int(math.floor(u))
+        if j > n_s - 1:
+            j = n_s - 1
+        t = u - j
+        for g in range(n_g):
+            Gi[n, g] = scoef[r, j, g, 0] + t * (scoef[r, j, g, 1] + t * (scoef[r, j, g, 2] + t * scoef[r, j, g, 3]))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _lu_factor(A, perm, n):
+    """In-place LU with partial pivoting (rows swapped; ``perm`` records the pivot row per step)."""
+    for k in range(n):
+        p = k
+        big = abs(A[k, k])
+        for i in range(k + 1, n):
+            v = abs(A[i, k])
+            if v > big:
+                big = v
+                p = i
+        perm[k] = p
+        if p != k:
+            for j in range(n):
+                tmp = A[k, j]
+                A[k, j] = A[p, j]
+                A[p, j] = tmp
+        piv = A[k, k]
+        for i in range(k + 1, n):
+            f = A[i, k] / piv
+            A[i, k] = f
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    A[i, j] -= f * A[k, j]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _lu_solve(A, perm, b, n):
+    for k in range(n):
+        p = perm[k]
+        if p != k:
+            tmp = b[k]
+            b[k] = b[p]
+            b[p] = tmp
+        f = b[k]
+        for i in range(k + 1, n):
+            b[i] -= A[i, k] * f
+    for k in range(n - 1, -1, -1):
+        acc = b[k]
+        for j in range(k + 1, n):
+            acc -= A[k, j] * b[j]
+        b[k] = acc / A[k, k]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef, use_tab, tab, shared_jac):
+    """Strains (n_sig, n_g), final modal coordinates (n_sig, n_c) and Newton iterations (n_sig,).
+
+    ``consts`` (9, N): ψ0, R_i, Z_i, R_o, Z_o, A, K_n and the drive weights w_r, w_z per ball;
+    ``c0`` (1 or n_sig, n_c). ``shared_jac``: sigma point 0 runs Newton; the others run chord steps with
+    the LU of sigma point 0's last Jacobian, starting from its result (``c0`` is then used for point 0 only).
+    """
+    az0, Ri, zi, Ro, zo, A, Kn, wr, wz = (consts[0], consts[1], consts[2], consts[3], consts[4], consts[5],
+                                          consts[6], consts[7], consts[8])
+    n_sig = delta.shape[0]
+    c0_shared = c0.shape[0] == 1
+    N = az0.shape[0]
+    n_sh = 2 * M + (1 if m0 else 0)
+    n_g = scoef.shape[2]
+    eps = np.zeros((n_sig, n_g))
+    c_out = np.zeros((n_sig, n_sh))
+    iters = np.zeros(n_sig, dtype=np.int64)
+    Phi = np.zeros((N, n_sh))
+    T = np.zeros((N, n_sh))
+    Cs = np.zeros(N)
+    Sn = np.zeros(N)
+    Gi = np.zeros((N, n_g))
+    four = np.zeros(2 * K + 1)
+    phi_tmp = np.zeros(n_sh + 1)
+    dr0 = np.zeros(N)
+    dz0 = np.zeros(N)
+    Q = np.zeros(N)
+    nr = np.zeros(N)
+    dq = np.zeros(N)
+    a = np.zeros(N)
+    c = np.zeros(n_sh)
+    rhs = np.zeros(n_sh)
+    J = np.zeros((n_sh, n_sh))
+    perm = np.zeros(n_sh, dtype=np.int64)
+    last_cage = np.nan
+    for s in range(n_sig):
+        if not (cage[s] == last_cage):
+            _geometry(cage[s], az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
+            last_cage = cage[s]
+        dx = delta[s, 0]
+        dy = delta[s, 1]
+        dz = delta[s, 2]
+        gx = delta[s, 3]
+        gy = delta[s, 4]
+        for n in range(N):
+            cs = Cs[n]
+            sn = Sn[n]
+            z = zi[n]
+            R = Ri[n]
+            # same term order as einsum over (c, s, 0, -z s, z c) · δ
+            dr0[n] = Ri[n] - Ro[n] + (cs * dx + sn * dy + 0.0 * dz + (-z * sn) * gx + (z * cs) * gy)
+            dz0[n] = zi[n] - zo[n] + (0.0 * dx + 0.0 * dy + 1.0 * dz + (R * sn) * gx + (-R * cs) * gy)
+        chord = shared_jac and s > 0
+        for i in range(n_sh):
+            if chord:
+                c[i] = c_out[0, i]
+            else:
+                c[i] = c0[0, i] if c0_shared else c0[s, i]
+        it = 0
+        if n_sh > 0:
+            for _ in range(max_iter):
+                for i in range(n_sh):
+                    rhs[i] = c[i]
+                    if not chord:
+                        for j in range(n_sh):
+                            J[i, j] = 0.0
+                        J[i, i] = 1.0
+                for n in range(N):
+                    ur = 0.0
+                    for i in range(n_sh):
+                        ur += Phi[n, i] * c[i]
+                    d_r = dr0[n] - ur
+                    d_z = dz0[n]
+                    sd = math.hypot(d_r, d_z)
+                    dn = sd - A[n]
+                    pos = dn if dn > 0.0 else 0.0
+                    root = math.sqrt(pos)
+                    q_n = Kn[n] * pos * root
+                    n_r = d_r / sd
+                    n_z = d_z / sd
+                    dQ = 1.5 * Kn[n] * root
+                    q_s = q_n / sd
+                    k_rr = dQ * n_r * n_r + q_s * n_z * n_z
+                    k_rz = n_r * n_z * (dQ - q_s)
+                    qq = wr[n] * q_n * n_r + wz[n] * q_n * n_z
+                    an = wr[n] * k_rr + wz[n] * k_rz
+                    nr[n] = n_r
+                    dq[n] = dQ
+                    phin = Phi[n]
+                    if chord:
+                        for i in range(n_sh):
+                            rhs[i] -= T[n, i] * qq
+                    else:
+                        for i in range(n_sh):
+                            ti = T[n, i]
+                            rhs[i] -= ti * qq
+                            ta = ti * an
+                            Ji = J[i]
+                            for j in range(n_sh):
+                                Ji[j] += ta * phin[j]
+                # dc = -J^{-1} G
+                if not chord:
+                    _lu_factor(J, perm, n_sh)
+                _lu_solve(J, perm, rhs, n_sh)
+                dsum = 0.0
+                for n in range(N):
+                    du = 0.0
+                    for i in range(n_sh):
+                        du -= Phi[n, i] * rhs[i]
+                    dsum += abs(dq[n] * (nr[n] * du + 0.0))
+                for i in range(n_sh):
+                    c[i] -= rhs[i]
+                it += 1
+                if dsum <= tol:
+                    break
+        iters[s] = it
+        for i in range(n_sh):
+            c_out[s, i] = c[i]
+        # final loads with the deformed race and the strains
+        for g in range(n_g):
+            eps[s, g] = 0.0
+        for n in range(N):
+            ur = 0.0
+            for i in range(n_sh):
+                ur += Phi[n, i] * c[i]
+            d_r = dr0[n] - ur if n_sh > 0 else dr0[n]
+            d_z = dz0[n]
+            sd = math.hypot(d_r, d_z)
+            dn = sd - A[n]
+            pos = dn if dn > 0.0 else 0.0
+            q_n = Kn[n] * pos * math.sqrt(pos)
+            for g in range(n_g):
+                eps[s, g] += Gi[n, g] * q_n
+    return eps, c_out, iters
+
+
+def _catmull_rom_coef(G, axis=1):
+    """Per-interval cubic coefficients of periodic Catmull–Rom along ``axis`` (as ``StrainModel``)."""
+    Gm1, G0, G1, G2 = (np.roll(G, s, axis=axis) for s in (1, 0, -1, -2))
+    return np.ascontiguousarray(np.stack([G0, 0.5 * (G1 - Gm1), Gm1 - 2.5 * G0 + 2 * G1 - 0.5 * G2,
+                                          0.5 * (G2 - Gm1) + 1.5 * (G0 - G1)], axis=-1))
+
+
+class FastStrainMeasurement:
+    """Compiled h(δ_D, cage angle) for a batch of sigma points; constants taken from ``measurement``.
+
+    ``theta="series"`` evaluates the ring's Fourier compliance exactly; ``theta="table"`` interpolates
+    it from ``n_table`` points per revolution (an approximation, see :meth:`theta_table_error`).
+    """
+
+    def __init__(self, measurement: StrainMeasurement, theta: str = "series", n_table: int = 4096):
+        ring, balls, sm = measurement.ring, measurement.balls, measurement.strain
+        if ring.n_shapes > 0 and tuple(ring.channels) != SHARED_RADIAL:
+            raise ValueError(f"FastStrainMeasurement supports only the single shared radial channel "
+                             f"{SHARED_RADIAL}; this ring model has channels {ring.channels}")
+        if theta not in ("series", "table"):
+            raise ValueError(f"theta must be 'series' or 'table', got {theta!r}")
+        self.measurement = measurement
+        self.M, self.K, self.m0 = int(ring.M), int(ring.K), bool(ring.m0)
+        self.n_coords = int(ring.n_coords)
+        self.n_gauges = int(sm.n_gauges)
+        f = lambda x: np.ascontiguousarray(np.asarray(x, float))  # noqa: E731
+        self._az0, self._Ri, self._zi = f(balls.azimuth0), f(balls.R_i), f(balls.z_i)
+        self._Ro, self._zo, self._A, self._Kn = f(balls.R_o), f(balls.z_o), f(balls.A), f(balls.K_n)
+        self._row = np.ascontiguousarray(np.asarray(balls.row, np.int64))
+        w = np.asarray(ring.drive, float)[self._row]
+        self._consts = np.ascontiguousarray(np.stack([self._az0, self._Ri, self._zi, self._Ro, self._zo, self._A,
+                                                      self._Kn, w[:, 0], w[:, 1]]))
+        n_rows = len(ring.rows)
+        n_sh = ring.n_shapes
+        self._coef = f(ring.coef[:, 0] if n_sh else np.zeros((n_rows, 0, 2 * ring.K + 1)))
+        self._scoef = f(sm._coef)
+        self.theta = theta
+        self._use_tab = theta == "table"
+        self._zero_c0 = np.zeros((1, self.n_coords))
+        if theta == "table" and n_sh:
+            grid = 2 * np.pi * np.arange(n_table) / n_table
+            vals = ring.theta(np.arange(n_rows)[:, None], grid[None, :])[:, :, 0]  # (n_rows, NT, n_sh)
+            self._tab = _catmull_rom_coef(vals, axis=1)
+        else:
+            self._tab = np.zeros((n_rows, 1, max(n_sh, 1), 4))
+
+    def h(self, delta, cage, c0=None, n_iter: int | None = None, tol: float = 1e-9, max_iter: int = 50,
+          shared_jacobian: bool = False):
+        """Strains (n_sig, n_g) and final modal coordinates (n_sig, n_c) for ``delta`` (n_sig, 5).
+
+        ``cage`` (n_sig,) or scalar [rad]; ``c0`` (n_c,) or (n_sig, n_c) warm start (zeros if None).
+        ``n_iter``: a fixed number of Newton steps (as ``flexible_state(..., tol=0, max_iter=n_iter)``);
+        None iterates to ``tol`` [N] (at most ``max_iter``), as :meth:`StrainMeasurement.h`.
+        ``shared_jacobian``: Newton only for sigma point 0 (the mean); the others take chord steps with its
+        factored Jacobian, starting from its solution (same fixed point, not the NumPy iteration for a
+        fixed count).
+        """
+        eps, c, _ = self.h_full(delta, cage, c0, n_iter, tol, max_iter, shared_jacobian)
+        return eps, c
+
+    def h_full(self, delta, cage, c0=None, n_iter=None, tol=1e-9, max_iter=50, shared_jacobian=False):
+        """:meth:`h` plus the Newton iterations used per sigma point."""
+        delta = np.asarray(delta, float)
+        if delta.ndim != 2:
+            delta = delta.reshape(-1, 5)
+        if not delta.flags.c_contiguous:
+            delta = np.ascontiguousarray(delta)
+        n_sig = delta.shape[0]
+        cage = np.asarray(cage, float)
+        if cage.shape != (n_sig,):
+            cage = np.ascontiguousarray(np.broadcast_to(cage, (n_sig,)))
+        nc = self.n_coords
+        if c0 is None:
+            c0 = self._zero_c0
+        else:
+            c0 = np.asarray(c0, float)
+            c0 = c0.reshape(1, nc) if c0.ndim == 1 else np.ascontiguousarray(c0)
+            if c0.shape[0] not in (1, n_sig) or c0.shape[1] != nc:
+                raise ValueError(f"c0: expected ({nc},) or ({n_sig}, {nc}), got {c0.shape}")
+        if n_iter is None:
+            mi, tl = int(max_iter), float(tol)
+        else:
+            mi, tl = int(n_iter), 0.0
+        return _h_kernel(delta, cage, c0, mi, tl, self._consts, self._row, self._coef, self.M, self.m0, self.K,
+                         self._scoef, self._use_tab, self._tab, bool(shared_jacobian))
+
+    def theta_table_error(self, n_check: int = 20011) -> float:
+        """Max |Θ_table − Θ_series| over a check grid, relative to max |Θ| (0 for the series)."""
+        ring = self.measurement.ring
+        if self.theta != "table" or ring.n_shapes == 0:
+            return 0.0
+        n_rows = len(ring.rows)
+        psi = np.linspace(0, 2 * np.pi, n_check, endpoint=False) + 1e-4
+        exact = ring.theta(np.arange(n_rows)[:, None], psi[None, :])[:, :, 0]
+        nt = self._tab.shape[1]
+        u = (psi / (2 * np.pi / nt)) % nt
+        j = np.minimum(np.floor(u).astype(int), nt - 1)
+        t = (u - j)[None, :, None]
+        c = self._tab[:, j]
+        approx = c[..., 0] + t * (c[..., 1] + t * (c[..., 2] + t * c[..., 3]))
+        return float(np.abs(approx - exact).max() / np.abs(exact).max())
+
+
+__all__ = ["FastStrainMeasurement"]
