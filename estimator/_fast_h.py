@@ -59,7 +59,6 @@ def _geometry(cage, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, S
     n_sh = Phi.shape[1]
     n_s = scoef.shape[1]
     n_g = scoef.shape[2]
-    step = 2.0 * math.pi / n_s
     for n in range(N):
         psi = az0[n] + cage
         r = row[n]
@@ -72,12 +71,7 @@ def _geometry(cage, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, S
             Phi[n, i] = phi_tmp[i]
         if n_sh > 0:
             if use_tab:
-                nt = tab.shape[1]
-                u = (psi / (2.0 * math.pi / nt)) % nt
-                j = int(math.floor(u))
-                if j > nt - 1:
-                    j = nt - 1
-                t = u - j
+                j, t = _cell(psi, tab.shape[1])
                 for i in range(n_sh):
                     T[n, i] = tab[r, j, i, 0] + t * (tab[r, j, i, 1] + t * (tab[r, j, i, 2] + t * tab[r, j, i, 3]))
             else:
@@ -87,13 +81,19 @@ def _geometry(cage, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, S
                         acc += coef[r, i, 1 + k] * four[k] + coef[r, i, 1 + K + k] * four[K + k]
                     T[n, i] = acc
         # strain influence (StrainModel.influence)
-        u = (psi / step) % n_s
-        j = int(math.floor(u))
-        if j > n_s - 1:
-            j = n_s - 1
-        t = u - j
+        j, t = _cell(psi, n_s)
         for g in range(n_g):
             Gi[n, g] = scoef[r, j, g, 0] + t * (scoef[r, j, g, 1] + t * (scoef[r, j, g, 2] + t * scoef[r, j, g, 3]))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _cell(psi, n):
+    """Interval j and local coordinate t of azimuth ``psi`` on a uniform periodic grid of n cells."""
+    u = (psi / (2.0 * math.pi / n)) % n
+    j = int(math.floor(u))
+    if j > n - 1:
+        j = n - 1
+    return j, u - j
 
 
 @nb.njit(cache=True, fastmath=False)

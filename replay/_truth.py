@@ -18,7 +18,6 @@ import dataclasses
 import hashlib
 import logging
 import os
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -122,12 +121,6 @@ def reference_study(bolt_scale: float = 1.0, progress=None, fine: bool = True):
                                 bolt_k_axial=g.bolt_k_axial * bolt_scale)
     s = reference_study_settings() if fine else dataclasses.replace(ring_study_settings(), direction_resolved=True)
     return run_study(g, s, gauges=_reference_gauges(), progress=progress, extra={"bolt_scale": bolt_scale})
-
-
-@lru_cache(maxsize=2)
-def reference_race(progress=None) -> RaceCompliance:
-    """The full raceway compliance of the reference model (nominal bolts)."""
-    return reference_study(progress=progress)[0].race_compliance()
 
 
 def default_truth_models(progress=None):

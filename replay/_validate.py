@@ -124,10 +124,7 @@ def format_table(results) -> str:
     lines = ["element-load RMSE against the reference model [N] (cage angle 0; paper's value in brackets)", head]
     for r in results:
         paper = PAPER.get(r.name)
-        cells = []
-        for i, m in enumerate(models):
-            cells.append(f"{r.rmse[m]:7.1f}")
-        lines.append(f"{r.name:36s} " + " ".join(cells))
+        lines.append(f"{r.name:36s} " + " ".join(f"{r.rmse[m]:7.1f}" for m in models))
         if paper:
             lines.append(f"{'  (paper, vs BEAST)':36s} " + " ".join(f"{'(' + str(p) + ')':>7s}" for p in paper))
     lines.append("")
