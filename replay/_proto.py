@@ -78,9 +78,26 @@ _TYPE_NAMES = {_F.TYPE_UINT64: "uint64", _F.TYPE_DOUBLE: "double", _F.TYPE_UINT3
                _F.TYPE_SINT64: "sint64"}
 
 
-def _file_descriptor_proto() -> descriptor_pb2.FileDescriptorProto:
-    fdp = descriptor_pb2.FileDescriptorProto(name=PROTO_FILE, package=PACKAGE, syntax="proto3")
-    for msg_name, (_, fields) in _MESSAGES.items():
+def build_file_descriptor_proto(proto_file: str, package: str,
+                                messages: dict) -> descriptor_pb2.FileDescriptorProto:
+    """A proto3 ``FileDescriptorProto`` of block messages (the common header, then data fields).
+
+    Parameters
+    ----------
+    proto_file
+        File name of the .proto inside the FileDescriptorSet, e.g. ``PROTO_FILE``.
+    package
+        Protobuf package, e.g. ``PACKAGE``.
+    messages
+        Message name -> (comment, data fields ``(name, number, type, repeated, comment)``), as
+        ``_MESSAGES``; every message gets the ``_HEADER`` fields 1-4 first.
+
+    Returns
+    -------
+    descriptor_pb2.FileDescriptorProto
+    """
+    fdp = descriptor_pb2.FileDescriptorProto(name=proto_file, package=package, syntax="proto3")
+    for msg_name, (_, fields) in messages.items():
         msg = fdp.message_type.add(name=msg_name)
         for name, number, ftype, repeated, _ in _HEADER + fields:
             msg.field.add(name=name, number=number, type=ftype,
@@ -88,28 +105,25 @@ def _file_descriptor_proto() -> descriptor_pb2.FileDescriptorProto:
     return fdp
 
 
-_FDP = _file_descriptor_proto()
-_POOL = descriptor_pool.DescriptorPool()
-_POOL.Add(_FDP)
-
-#: message name -> generated message class.
-MESSAGE_CLASSES = {
-    name: message_factory.GetMessageClass(_POOL.FindMessageTypeByName(f"{PACKAGE}.{name}"))
-    for name in _MESSAGES
-}
+def build_message_classes(fdp: descriptor_pb2.FileDescriptorProto) -> dict:
+    """Message name -> generated class, from ``fdp`` added to a private descriptor pool."""
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fdp)
+    return {m.name: message_factory.GetMessageClass(
+        pool.FindMessageTypeByName(f"{fdp.package}.{m.name}")) for m in fdp.message_type}
 
 
-def file_descriptor_set_bytes() -> bytes:
-    """Serialized ``FileDescriptorSet`` (the MCAP schema data, encoding ``protobuf``)."""
+def descriptor_set_bytes(fdp: descriptor_pb2.FileDescriptorProto) -> bytes:
+    """Serialized ``FileDescriptorSet`` holding the one file ``fdp``."""
     fds = descriptor_pb2.FileDescriptorSet()
-    fds.file.add().CopyFrom(_FDP)
+    fds.file.add().CopyFrom(fdp)
     return fds.SerializeToString()
 
 
-def proto_text() -> str:
-    """The schema as ``.proto`` source (what ``docs/log-format.md`` shows)."""
-    lines = ['syntax = "proto3";', "", f"package {PACKAGE};", ""]
-    for msg_name, (comment, fields) in _MESSAGES.items():
+def render_proto(package: str, messages: dict) -> str:
+    """``.proto`` source of ``messages`` (block messages as in :func:`build_file_descriptor_proto`)."""
+    lines = ['syntax = "proto3";', "", f"package {package};", ""]
+    for msg_name, (comment, fields) in messages.items():
         lines.append(f"// {comment}")
         lines.append(f"message {msg_name} {{")
         for name, number, ftype, repeated, fcomment in _HEADER + fields:
@@ -118,6 +132,22 @@ def proto_text() -> str:
         lines.append("}")
         lines.append("")
     return "\n".join(lines)
+
+
+_FDP = build_file_descriptor_proto(PROTO_FILE, PACKAGE, _MESSAGES)
+
+#: message name -> generated message class.
+MESSAGE_CLASSES = build_message_classes(_FDP)
+
+
+def file_descriptor_set_bytes() -> bytes:
+    """Serialized ``FileDescriptorSet`` (the MCAP schema data, encoding ``protobuf``)."""
+    return descriptor_set_bytes(_FDP)
+
+
+def proto_text() -> str:
+    """The schema as ``.proto`` source (what ``docs/log-format.md`` shows)."""
+    return render_proto(PACKAGE, _MESSAGES)
 
 
 @dataclass(frozen=True)
