@@ -53,15 +53,18 @@ def _angle_terms(c1, s1, M, m0, K, az_phi, az_four):
 
 
 @nb.njit(cache=True, fastmath=False)
-def _geometry(cage, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp):
-    """Cage-angle-only quantities for every ball: cos/sin ψ, φ(ψ), Θ(ψ) and the strain influence."""
+def _geometry(cage_r, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp):
+    """Cage-angle-only quantities for every ball: cos/sin ψ, φ(ψ), Θ(ψ) and the strain influence.
+
+    ``cage_r`` (n_rows,): the cage angle of each row [rad]; ball n sits at ψ_n = ψ0_n + cage_r[row_n].
+    """
     N = az0.shape[0]
     n_sh = Phi.shape[1]
     n_s = scoef.shape[1]
     n_g = scoef.shape[2]
     for n in range(N):
-        psi = az0[n] + cage
         r = row[n]
+        psi = az0[n] + cage_r[r]
         c1 = math.cos(psi)
         s1 = math.sin(psi)
         Cs[n] = c1
@@ -141,21 +144,151 @@ def _lu_solve(A, perm, b, n):
 
 
 @nb.njit(cache=True, fastmath=False)
+def _displacement_terms(d, Cs, Sn, consts, dr0, dz0):
+    """Groove-centre distance of every ball at the rigid outer race (eqs. 1–4, with J_n δ_D):
+    ``dr0`` = R_i − R_o + J_r,n·δ_D, ``dz0`` = Z_i − Z_o + J_z,n·δ_D, for ``d`` (5,) = δ_D."""
+    Ri, zi, Ro, zo = consts[1], consts[2], consts[3], consts[4]
+    dx = d[0]
+    dy = d[1]
+    dz = d[2]
+    gx = d[3]
+    gy = d[4]
+    for n in range(Ri.shape[0]):
+        cs = Cs[n]
+        sn = Sn[n]
+        z = zi[n]
+        R = Ri[n]
+        # same term order as einsum over (c, s, 0, -z s, z c) · δ
+        dr0[n] = Ri[n] - Ro[n] + (cs * dx + sn * dy + 0.0 * dz + (-z * sn) * gx + (z * cs) * gy)
+        dz0[n] = zi[n] - zo[n] + (0.0 * dx + 0.0 * dy + 1.0 * dz + (R * sn) * gx + (-R * cs) * gy)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _flex_iterate(c, max_iter, tol, chord, Phi, T, dr0, dz0, consts, J, perm, rhs, nr, dq):
+    """Solve G(c) = c − Σ_n Θ_n q_n(c) = 0 for the modal coordinates ``c`` in place (eqs. 13–19).
+
+    ``chord=False``: Newton, ∂G/∂c = I + Σ_n a_n Θ_n φ_nᵀ rebuilt and LU-factored into (J, perm) every
+    step. ``chord=True``: steps with the factored matrix already in (J, perm). Stops when
+    Σ_n |∂Q_n/∂s · n_r,n · φ_n·Δc| ≤ ``tol`` [N] or after ``max_iter`` steps. Returns (steps, converged).
+    """
+    A, Kn, wr, wz = consts[5], consts[6], consts[7], consts[8]
+    N = A.shape[0]
+    n_sh = c.shape[0]
+    it = 0
+    dsum = math.inf
+    if n_sh == 0:
+        return 0, True
+    for _ in range(max_iter):
+        for i in range(n_sh):
+            rhs[i] = c[i]
+            if not chord:
+                for j in range(n_sh):
+                    J[i, j] = 0.0
+                J[i, i] = 1.0
+        for n in range(N):
+            ur = 0.0
+            for i in range(n_sh):
+                ur += Phi[n, i] * c[i]
+            d_r = dr0[n] - ur
+            d_z = dz0[n]
+            sd = math.hypot(d_r, d_z)
+            dn = sd - A[n]
+            pos = dn if dn > 0.0 else 0.0
+            root = math.sqrt(pos)
+            q_n = Kn[n] * pos * root
+            n_r = d_r / sd
+            n_z = d_z / sd
+            dQ = 1.5 * Kn[n] * root
+            qq = wr[n] * q_n * n_r + wz[n] * q_n * n_z
+            nr[n] = n_r
+            dq[n] = dQ
+            if chord:
+                for i in range(n_sh):
+                    rhs[i] -= T[n, i] * qq
+            else:
+                q_s = q_n / sd
+                k_rr = dQ * n_r * n_r + q_s * n_z * n_z
+                k_rz = n_r * n_z * (dQ - q_s)
+                an = wr[n] * k_rr + wz[n] * k_rz
+                phin = Phi[n]
+                for i in range(n_sh):
+                    ti = T[n, i]
+                    rhs[i] -= ti * qq
+                    ta = ti * an
+                    Ji = J[i]
+                    for j in range(n_sh):
+                        Ji[j] += ta * phin[j]
+        # dc = -J^{-1} G
+        if not chord:
+            _lu_factor(J, perm, n_sh)
+        _lu_solve(J, perm, rhs, n_sh)
+        dsum = 0.0
+        for n in range(N):
+            du = 0.0
+            for i in range(n_sh):
+                du -= Phi[n, i] * rhs[i]
+            dsum += abs(dq[n] * (nr[n] * du + 0.0))
+        for i in range(n_sh):
+            c[i] -= rhs[i]
+        it += 1
+        if dsum <= tol:
+            break
+    return it, dsum <= tol
+
+
+@nb.njit(cache=True, fastmath=False)
+def _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, F):
+    """Element loads at the deformed race (eqs. 9–11) → gauge strains ``eps`` (n_g,) = Σ_n G_g(ψ_n) Q_n and
+    bearing loads ``F`` (5,) = Σ_n Q_n (n_r,n J_r,n + n_z,n J_z,n) (eq. 12), both overwritten."""
+    Ri, zi, A, Kn = consts[1], consts[2], consts[5], consts[6]
+    N = A.shape[0]
+    n_sh = c.shape[0]
+    n_g = eps.shape[0]
+    for g in range(n_g):
+        eps[g] = 0.0
+    for k in range(5):
+        F[k] = 0.0
+    for n in range(N):
+        ur = 0.0
+        for i in range(n_sh):
+            ur += Phi[n, i] * c[i]
+        d_r = dr0[n] - ur if n_sh > 0 else dr0[n]
+        d_z = dz0[n]
+        sd = math.hypot(d_r, d_z)
+        dn = sd - A[n]
+        pos = dn if dn > 0.0 else 0.0
+        q_n = Kn[n] * pos * math.sqrt(pos)
+        for g in range(n_g):
+            eps[g] += Gi[n, g] * q_n
+        if q_n > 0.0:
+            fr = q_n * d_r / sd
+            fz = q_n * d_z / sd
+            cs = Cs[n]
+            sn = Sn[n]
+            F[0] += fr * cs
+            F[1] += fr * sn
+            F[2] += fz
+            F[3] += fr * (-zi[n] * sn) + fz * (Ri[n] * sn)
+            F[4] += fr * (zi[n] * cs) + fz * (-Ri[n] * cs)
+
+
+@nb.njit(cache=True, fastmath=False)
 def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef, use_tab, tab, shared_jac):
-    """Strains (n_sig, n_g), final modal coordinates (n_sig, n_c) and Newton iterations (n_sig,).
+    """Strains (n_sig, n_g), modal coordinates (n_sig, n_c), Newton steps (n_sig,) and loads (n_sig, 5).
 
     ``consts`` (9, N): ψ0, R_i, Z_i, R_o, Z_o, A, K_n and the drive weights w_r, w_z per ball;
-    ``c0`` (1 or n_sig, n_c). ``shared_jac``: sigma point 0 runs Newton; the others run chord steps with
-    the LU of sigma point 0's last Jacobian, starting from its result (``c0`` is then used for point 0 only).
+    ``cage`` (n_sig, n_rows) [rad]; ``c0`` (1 or n_sig, n_c). ``shared_jac``: sigma point 0 runs Newton; the
+    others run chord steps with the LU of sigma point 0's last Jacobian, starting from its result (``c0`` is
+    then used for point 0 only).
     """
-    az0, Ri, zi, Ro, zo, A, Kn, wr, wz = (consts[0], consts[1], consts[2], consts[3], consts[4], consts[5],
-                                          consts[6], consts[7], consts[8])
     n_sig = delta.shape[0]
     c0_shared = c0.shape[0] == 1
-    N = az0.shape[0]
+    N = consts.shape[1]
+    n_rows = cage.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
     n_g = scoef.shape[2]
     eps = np.zeros((n_sig, n_g))
+    loads = np.zeros((n_sig, 5))
     c_out = np.zeros((n_sig, n_sh))
     iters = np.zeros(n_sig, dtype=np.int64)
     Phi = np.zeros((N, n_sh))
@@ -167,114 +300,36 @@ def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef
     phi_tmp = np.zeros(n_sh + 1)
     dr0 = np.zeros(N)
     dz0 = np.zeros(N)
-    Q = np.zeros(N)
     nr = np.zeros(N)
     dq = np.zeros(N)
-    a = np.zeros(N)
     c = np.zeros(n_sh)
     rhs = np.zeros(n_sh)
     J = np.zeros((n_sh, n_sh))
     perm = np.zeros(n_sh, dtype=np.int64)
-    last_cage = np.nan
+    last = np.full(n_rows, np.nan)
     for s in range(n_sig):
-        if not (cage[s] == last_cage):
-            _geometry(cage[s], az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
-            last_cage = cage[s]
-        dx = delta[s, 0]
-        dy = delta[s, 1]
-        dz = delta[s, 2]
-        gx = delta[s, 3]
-        gy = delta[s, 4]
-        for n in range(N):
-            cs = Cs[n]
-            sn = Sn[n]
-            z = zi[n]
-            R = Ri[n]
-            # same term order as einsum over (c, s, 0, -z s, z c) · δ
-            dr0[n] = Ri[n] - Ro[n] + (cs * dx + sn * dy + 0.0 * dz + (-z * sn) * gx + (z * cs) * gy)
-            dz0[n] = zi[n] - zo[n] + (0.0 * dx + 0.0 * dy + 1.0 * dz + (R * sn) * gx + (-R * cs) * gy)
+        same = True
+        for r in range(n_rows):
+            if not (cage[s, r] == last[r]):
+                same = False
+        if not same:
+            _geometry(cage[s], consts[0], row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four,
+                      phi_tmp)
+            for r in range(n_rows):
+                last[r] = cage[s, r]
+        _displacement_terms(delta[s], Cs, Sn, consts, dr0, dz0)
         chord = shared_jac and s > 0
         for i in range(n_sh):
             if chord:
                 c[i] = c_out[0, i]
             else:
                 c[i] = c0[0, i] if c0_shared else c0[s, i]
-        it = 0
-        if n_sh > 0:
-            for _ in range(max_iter):
-                for i in range(n_sh):
-                    rhs[i] = c[i]
-                    if not chord:
-                        for j in range(n_sh):
-                            J[i, j] = 0.0
-                        J[i, i] = 1.0
-                for n in range(N):
-                    ur = 0.0
-                    for i in range(n_sh):
-                        ur += Phi[n, i] * c[i]
-                    d_r = dr0[n] - ur
-                    d_z = dz0[n]
-                    sd = math.hypot(d_r, d_z)
-                    dn = sd - A[n]
-                    pos = dn if dn > 0.0 else 0.0
-                    root = math.sqrt(pos)
-                    q_n = Kn[n] * pos * root
-                    n_r = d_r / sd
-                    n_z = d_z / sd
-                    dQ = 1.5 * Kn[n] * root
-                    q_s = q_n / sd
-                    k_rr = dQ * n_r * n_r + q_s * n_z * n_z
-                    k_rz = n_r * n_z * (dQ - q_s)
-                    qq = wr[n] * q_n * n_r + wz[n] * q_n * n_z
-                    an = wr[n] * k_rr + wz[n] * k_rz
-                    nr[n] = n_r
-                    dq[n] = dQ
-                    phin = Phi[n]
-                    if chord:
-                        for i in range(n_sh):
-                            rhs[i] -= T[n, i] * qq
-                    else:
-                        for i in range(n_sh):
-                            ti = T[n, i]
-                            rhs[i] -= ti * qq
-                            ta = ti * an
-                            Ji = J[i]
-                            for j in range(n_sh):
-                                Ji[j] += ta * phin[j]
-                # dc = -J^{-1} G
-                if not chord:
-                    _lu_factor(J, perm, n_sh)
-                _lu_solve(J, perm, rhs, n_sh)
-                dsum = 0.0
-                for n in range(N):
-                    du = 0.0
-                    for i in range(n_sh):
-                        du -= Phi[n, i] * rhs[i]
-                    dsum += abs(dq[n] * (nr[n] * du + 0.0))
-                for i in range(n_sh):
-                    c[i] -= rhs[i]
-                it += 1
-                if dsum <= tol:
-                    break
+        it, _ = _flex_iterate(c, max_iter, tol, chord, Phi, T, dr0, dz0, consts, J, perm, rhs, nr, dq)
         iters[s] = it
         for i in range(n_sh):
             c_out[s, i] = c[i]
-        # final loads with the deformed race and the strains
-        for g in range(n_g):
-            eps[s, g] = 0.0
-        for n in range(N):
-            ur = 0.0
-            for i in range(n_sh):
-                ur += Phi[n, i] * c[i]
-            d_r = dr0[n] - ur if n_sh > 0 else dr0[n]
-            d_z = dz0[n]
-            sd = math.hypot(d_r, d_z)
-            dn = sd - A[n]
-            pos = dn if dn > 0.0 else 0.0
-            q_n = Kn[n] * pos * math.sqrt(pos)
-            for g in range(n_g):
-                eps[s, g] += Gi[n, g] * q_n
-    return eps, c_out, iters
+        _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps[s], loads[s])
+    return eps, c_out, iters, loads
 
 
 def _catmull_rom_coef(G, axis=1):
@@ -302,6 +357,7 @@ class FastStrainMeasurement:
         self.M, self.K, self.m0 = int(ring.M), int(ring.K), bool(ring.m0)
         self.n_coords = int(ring.n_coords)
         self.n_gauges = int(sm.n_gauges)
+        self.n_rows = len(balls.offsets) - 1
         f = lambda x: np.ascontiguousarray(np.asarray(x, float))  # noqa: E731
         self._az0, self._Ri, self._zi = f(balls.azimuth0), f(balls.R_i), f(balls.z_i)
         self._Ro, self._zo, self._A, self._Kn = f(balls.R_o), f(balls.z_o), f(balls.A), f(balls.K_n)
@@ -327,18 +383,20 @@ class FastStrainMeasurement:
           shared_jacobian: bool = False):
         """Strains (n_sig, n_g) and final modal coordinates (n_sig, n_c) for ``delta`` (n_sig, 5).
 
-        ``cage`` (n_sig,) or scalar [rad]; ``c0`` (n_c,) or (n_sig, n_c) warm start (zeros if None).
+        ``cage`` [rad]: scalar, (n_sig,) (one cage angle for all rows) or (n_sig, n_rows) (one per row);
+        ``c0`` (n_c,) or (n_sig, n_c) warm start (zeros if None).
         ``n_iter``: a fixed number of Newton steps (as ``flexible_state(..., tol=0, max_iter=n_iter)``);
         None iterates to ``tol`` [N] (at most ``max_iter``), as :meth:`StrainMeasurement.h`.
         ``shared_jacobian``: Newton only for sigma point 0 (the mean); the others take chord steps with its
         factored Jacobian, starting from its solution (same fixed point, not the NumPy iteration for a
         fixed count).
         """
-        eps, c, _ = self.h_full(delta, cage, c0, n_iter, tol, max_iter, shared_jacobian)
+        eps, c, _, _ = self.h_full(delta, cage, c0, n_iter, tol, max_iter, shared_jacobian)
         return eps, c
 
     def h_full(self, delta, cage, c0=None, n_iter=None, tol=1e-9, max_iter=50, shared_jacobian=False):
-        """:meth:`h` plus the Newton iterations used per sigma point."""
+        """:meth:`h` plus the Newton iterations per sigma point (n_sig,) and the bearing loads (n_sig, 5)
+        [N, N m] of the element loads (eq. 12)."""
         delta = np.asarray(delta, float)
         if delta.ndim != 2:
             delta = delta.reshape(-1, 5)
@@ -346,8 +404,14 @@ class FastStrainMeasurement:
             delta = np.ascontiguousarray(delta)
         n_sig = delta.shape[0]
         cage = np.asarray(cage, float)
-        if cage.shape != (n_sig,):
-            cage = np.ascontiguousarray(np.broadcast_to(cage, (n_sig,)))
+        if cage.ndim == 2 and cage.shape == (n_sig, self.n_rows):
+            cage = np.ascontiguousarray(cage)
+        else:
+            if cage.ndim > 1:
+                raise ValueError(f"cage: expected a scalar, ({n_sig},) or ({n_sig}, {self.n_rows}), "
+                                 f"got {cage.shape}")
+            cage = np.ascontiguousarray(np.broadcast_to(np.broadcast_to(cage, (n_sig,))[:, None],
+                                                        (n_sig, self.n_rows)))
         nc = self.n_coords
         if c0 is None:
             c0 = self._zero_c0
@@ -362,6 +426,12 @@ class FastStrainMeasurement:
             mi, tl = int(n_iter), 0.0
         return _h_kernel(delta, cage, c0, mi, tl, self._consts, self._row, self._coef, self.M, self.m0, self.K,
                          self._scoef, self._use_tab, self._tab, bool(shared_jacobian))
+
+    @property
+    def model_arrays(self) -> tuple:
+        """(consts, row, coef, M, m0, K, scoef, use_tab, tab): the model as the numba kernels take it."""
+        return (self._consts, self._row, self._coef, self.M, self.m0, self.K, self._scoef, self._use_tab,
+                self._tab)
 
     def theta_table_error(self, n_check: int = 20011) -> float:
         """Max |Θ_table − Θ_series| over a check grid, relative to max |Θ| (0 for the series)."""

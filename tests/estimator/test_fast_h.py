@@ -125,6 +125,26 @@ def test_shared_jacobian_converges_to_numpy(balls, strain_model):
     fast = FastStrainMeasurement(meas)
     d, cage = _sigma(21)
     d = d[0] + 0.05 * (d - d[0])  # sigma points about a mean (σ0), as the UKF's
-    eps, c, its = fast.h_full(d, cage, shared_jacobian=True)
+    eps, c, its, _ = fast.h_full(d, cage, shared_jacobian=True)
     assert np.all(its < 50)
     assert _rel(eps, meas.h(d, cage)) < RTOL
+
+
+def test_per_row_cage_and_loads_equal_numpy(balls, strain_model):
+    """One cage angle per row (the rows' cages drift apart) and the bearing loads of eq. 12."""
+    meas = _meas(balls, strain_model, default_ring_model().truncated(6))
+    fast = FastStrainMeasurement(meas)
+    d, cage = _sigma(31)
+    cage2 = np.column_stack([cage, cage + np.random.default_rng(3).uniform(-0.3, 0.3, cage.size)])
+    eps, c, its, F = fast.h_full(d, cage2)
+    assert _rel(eps, meas.h(d, cage2)) < RTOL
+    fs = meas.state(d, cage2)
+    assert _rel(c, fs.modal) < RTOL
+    F_ref = fs.state.loads  # eq. 12 at the deformed race
+    assert np.abs(F - F_ref).max() < RTOL * np.abs(F_ref).max()
+    # a (n_sig, n_rows) cage with equal rows is the scalar-per-sigma-point case
+    e1, _ = fast.h(d, np.column_stack([cage, cage]))
+    e2, _ = fast.h(d, cage)
+    assert np.array_equal(e1, e2)
+    with pytest.raises(ValueError, match="cage"):
+        fast.h(d, np.zeros((d.shape[0], 3)))
