@@ -1,0 +1,1022 @@
+r"""The bearing UKF: displacement, cage phases and gauge errors from strain, compiled whole-step (numba).
+
+State (this order; the order matters for speed, see below), n = 2R + 5 + (G if bias) + (G if gain):
+
+.. math::
+
+    x = (\theta_1..\theta_R,\; \delta_x, \delta_y, \delta_z, \gamma_x, \gamma_y,\; b_1..b_G,\; g_1..g_G,\;
+         s_1..s_R)
+
+- :math:`\theta_r` [rad]: cage phase of row r modulo the ball spacing :math:`T = 2\pi/Z` (kept in
+  :math:`[-T/2, T/2)`; the model is T-periodic in it). Each row has its own cage (the rows' loaded cage
+  ratios differ, so their phases drift apart).
+- :math:`\delta_D` [m, m, m, rad, rad]: inner-ring displacement (eqs. 1–4), random walk.
+- :math:`b_g` [m/m]: gauge offset (bias + thermal drift), random walk.
+- :math:`g_g` [-]: relative gauge gain error, random walk (constant by default).
+- :math:`s_r` [-]: relative deviation of row r's cage speed from the kinematic ratio (load-dependent
+  ratio, slip), random walk.
+
+Process model, with the shaft speed :math:`\Omega_k` [rad/s] from the log as a known input and the nominal
+cage ratio :math:`\rho_r` (``nominal_cage_ratio``, the free contact angle):
+
+.. math::
+
+    \theta_{r,k} = \theta_{r,k-1} + \rho_r \Omega_k \Delta t_k (1 + s_{r,k-1}),\qquad
+    \text{all other states: } x_k = x_{k-1},\qquad w_k \sim \mathcal N(0, \mathrm{diag}(q)\,\Delta t_k)
+
+(linear in the state: the prediction is done in closed form, :math:`\bar x = F x + u`,
+:math:`\bar P = F P F^T + Q\Delta t`, which the unscented transform reproduces exactly for a linear map.)
+
+Measurement of gauge g (the strain observation model, :class:`~flexbearing.model.StrainMeasurement`, with
+the flexible bearing model of eqs. 1–19, M shapes; M = 0 is the rigid model):
+
+.. math::
+
+    z_g = (1 + g_g)\, \sum_n G_g(\psi_n)\, Q_n(\delta_D, \theta) + b_g + v_g,\qquad
+    v_g \sim \mathcal N(0, \sigma_v^2 + \sigma_m^2)
+
+(:math:`\sigma_v` the noise, :math:`\sigma_m` an allowance for the model error of the reduced model).
+
+Unscented transform: Merwe points (alpha, beta, kappa; default 1, 2, 0: no negative weight), lower
+Cholesky factor :math:`L` of :math:`cP`, :math:`\mathcal X_0 = \bar x`, :math:`\mathcal X_{i}, \mathcal
+X_{n+i} = \bar x \pm L_i`. **Speed by ordering**: column :math:`L_i` of a lower-triangular factor is zero
+above row i, so only the sigma points of the first R columns move the cage phases (5 distinct ball
+geometries for R = 2) and only the first R + 5 columns move the displacement; the points of the bias, gain
+and cage-speed columns share :math:`\delta_D, \theta` with the mean and reuse its flexible solution
+(h is affine in b and g). 15 flexible solves per sample instead of 2n + 1 = 51 (n = 25). The flexible solve
+of point 0 is Newton warm-started from the previous sample; the others run chord steps with point 0's
+factored Newton matrix (falling back to Newton if a chord does not converge), each to the same tolerance.
+
+Update: standard UKF update over the gauges taking part (valid sample, not masked), NIS
+:math:`\nu^T S^{-1}\nu`. Gating (``gate``): ``per_gauge`` first drops each gauge whose normalised innovation
+:math:`\nu_g^2/S_{gg}` exceeds the :math:`\chi^2(1)` quantile at ``gate_probability``, then skips the
+update if the NIS of the rest exceeds the :math:`\chi^2(m)` quantile; ``joint`` only the latter; ``off``.
+
+Loads: the bearing loads :math:`F(\delta_D, \theta)` (eq. 12) are evaluated at the same prior sigma points
+(the flexible solve gives them for free) and conditioned on the innovation like an augmented state,
+:math:`\hat F = \bar F + P_{Fz} S^{-1}\nu`, :math:`P_F = P_{FF} - P_{Fz} S^{-1} P_{Fz}^T`, which is the UKF
+of the state augmented with :math:`F = f(x)` (no process noise) and agrees to first order with pushing the
+posterior sigma points through the model (tested).
+
+Safeguards: P is symmetrised after predict and update; a failing Cholesky factor is replaced by an
+eigenvalue-clipped square root (counted); a flexible solve that does not converge is counted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from flexbearing.model._kinematics import nominal_cage_ratio
+from flexbearing.model._measurement import StrainMeasurement
+
+from ._fast_h import FastStrainMeasurement, _displacement_terms, _flex_iterate, _geometry, _point_outputs
+
+__all__ = ["BearingUKFConfig", "StateLayout", "BearingUKF", "BlockResult", "GATE_MODES"]
+
+GATE_MODES = ("off", "joint", "per_gauge")
+_TWO_PI = 2.0 * math.pi
+
+
+@dataclass(frozen=True)
+class BearingUKFConfig:
+    """Tuning of the bearing UKF (TOML section ``[ukf]``; defaults chosen on the simulator, see docs).
+
+    Process noise is given as spectral densities q [unit²/s]: the variance added per step is q·Δt.
+    """
+
+    #: Number of ring shapes M of the flexible model (0: rigid model).
+    shapes: int = 6
+    #: Fourier harmonics K of the ring compliance kept (None: as fitted).
+    harmonics: int | None = None
+    #: Merwe α [-]; sigma points at sqrt(α²(n+κ)) σ.
+    alpha: float = 1.0
+    #: Merwe β [-].
+    beta: float = 2.0
+    #: Merwe κ [-].
+    kappa: float = 0.0
+    #: Random-walk density of δx, δy, δz [m²/s] and γx, γy [rad²/s].
+    q_delta: tuple[float, ...] = (1e-12, 1e-12, 1e-12, 1e-10, 1e-10)
+    #: Random-walk density of the cage phase [rad²/s].
+    q_cage: float = 1e-6
+    #: Random-walk density of the relative cage-speed deviation s [1/s].
+    q_ratio: float = 1e-5
+    #: Random-walk density of the gauge offsets [(m/m)²/s] (3 µε/min warm-up drift ≈ 1.5e-13).
+    q_bias: float = 1.5e-13
+    #: Random-walk density of the gauge gain errors [1/s].
+    q_gain: float = 0.0
+    #: Initial 1σ of δx, δy, δz [m] and γx, γy [rad].
+    sigma0_delta: tuple[float, ...] = (1.5e-6, 1.5e-6, 1.5e-6, 1.5e-5, 1.5e-5)
+    #: Initial 1σ of the relative cage-speed deviation [-].
+    sigma0_ratio: float = 0.01
+    #: Initial 1σ of the gauge offsets [m/m] (uniform ±10 µε has σ = 5.8 µε).
+    sigma0_bias: float = 6e-6
+    #: Initial 1σ of the gauge gain errors [-].
+    sigma0_gain: float = 0.02
+    #: Gauge noise rms [m/m] (white, at the sample rate).
+    noise_rms: float = 1e-6
+    #: Allowance for the reduced model's error, added to R as white noise [m/m].
+    model_error_rms: float = 1e-6
+    #: Carry gauge offsets as states (else their variance goes into R).
+    bias_states: bool = True
+    #: How the gauge offset and gain states are used: ``"estimate"`` (ordinary states, default) or
+    #: ``"consider"`` (Schmidt–Kalman: their uncertainty and correlations are carried, never updated).
+    gauge_errors: str = "estimate"
+    #: Carry gauge gain errors as states (else ignored beyond ``model_error_rms``).
+    gain_states: bool = True
+    #: Innovation gate: ``off``, ``joint`` or ``per_gauge``.
+    gate: str = "per_gauge"
+    #: χ² probability of the gate thresholds [-] (0.9999: one false rejection per 10⁴ tests).
+    gate_probability: float = 0.9999
+    #: Convergence tolerance of the flexible solve: Σ|ΔQ_n| of the last step [N].
+    tol: float = 1e-2
+    #: Maximum Newton steps per flexible solve.
+    max_iter: int = 30
+    #: Maximum chord steps before a sigma point falls back to Newton.
+    chord_max: int = 12
+    #: Cage-phase hypotheses per row for the initial acquisition (n_phase^R filters).
+    n_phase: int = 6
+    #: Length of the acquisition window [s].
+    acquire_s: float = 0.03
+    #: Re-acquire the cage phases after this many consecutive samples rejected by the joint gate.
+    reacquire_gated: int = 100
+    #: Re-acquire after a data gap longer than this [s].
+    reacquire_gap_s: float = 0.5
+    #: Burn-in excluded from the accuracy report, in cage revolutions [-].
+    burn_in_revolutions: float = 1.0
+    #: Shaft speed [rpm] assumed where the log has no valid shaft speed (None: error).
+    speed_rpm: float | None = None
+    #: Eigenvalue floor of the fallback square root, relative to the largest eigenvalue [-].
+    eig_floor: float = 1e-12
+
+    def __post_init__(self):
+        for name in ("q_delta", "sigma0_delta"):
+            v = tuple(float(a) for a in getattr(self, name))
+            if len(v) != 5:
+                raise ValueError(f"ukf.{name}: expected 5 values (dx, dy, dz, gx, gy), got {len(v)}")
+            object.__setattr__(self, name, v)
+        if self.shapes < 0:
+            raise ValueError(f"ukf.shapes must be >= 0, got {self.shapes}")
+        if self.gauge_errors not in ("consider", "estimate"):
+            raise ValueError(f"ukf.gauge_errors must be 'consider' or 'estimate', got {self.gauge_errors!r}")
+        if self.gate not in GATE_MODES:
+            raise ValueError(f"ukf.gate must be one of {GATE_MODES}, got {self.gate!r}")
+        if not 0.0 < self.gate_probability < 1.0:
+            raise ValueError("ukf.gate_probability must lie in (0, 1)")
+        if not self.alpha > 0:
+            raise ValueError("ukf.alpha must be > 0")
+        if self.n_phase < 1 or self.acquire_s <= 0:
+            raise ValueError("ukf.n_phase must be >= 1 and ukf.acquire_s > 0")
+        for name in ("q_cage", "q_ratio", "q_bias", "q_gain", "sigma0_ratio", "sigma0_bias", "sigma0_gain",
+                     "noise_rms", "model_error_rms", "tol"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"ukf.{name} must be >= 0, got {getattr(self, name)}")
+        if self.noise_rms == 0 and self.model_error_rms == 0:
+            raise ValueError("ukf.noise_rms and ukf.model_error_rms cannot both be 0 (R would be singular)")
+
+    @classmethod
+    def from_dict(cls, d: dict, where: str = "[ukf]") -> "BearingUKFConfig":
+        """From a TOML table; unknown keys are rejected with their name."""
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - known)
+        if bad:
+            raise ValueError(f"{where}: unknown key(s) {bad}; known: {sorted(known)}")
+        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+        try:
+            return cls(**kw)
+        except TypeError as e:
+            raise ValueError(f"{where}: {e}") from None
+
+    def to_dict(self) -> dict:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
+
+    def replace(self, **kw) -> "BearingUKFConfig":
+        return replace(self, **kw)
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Indices of the state vector (see the module docstring)."""
+
+    #: Rows (cages) R.
+    n_rows: int
+    #: Gauges G.
+    n_gauges: int
+    #: Bias states present.
+    bias: bool = True
+    #: Gain states present.
+    gain: bool = True
+    names: tuple[str, ...] = field(init=False)
+
+    def __post_init__(self):
+        R, G = self.n_rows, self.n_gauges
+        names = [f"cage_{r}" for r in range(R)] + ["dx", "dy", "dz", "gx", "gy"]
+        if self.bias:
+            names += [f"bias_{g}" for g in range(G)]
+        if self.gain:
+            names += [f"gain_{g}" for g in range(G)]
+        names += [f"ratio_{r}" for r in range(R)]
+        object.__setattr__(self, "names", tuple(names))
+
+    @property
+    def n(self) -> int:
+        return len(self.names)
+
+    @property
+    def cage(self) -> slice:
+        return slice(0, self.n_rows)
+
+    @property
+    def delta(self) -> slice:
+        return slice(self.n_rows, self.n_rows + 5)
+
+    @property
+    def i_bias(self) -> int:
+        """First bias index (-1 if none)."""
+        return self.n_rows + 5 if self.bias else -1
+
+    @property
+    def i_gain(self) -> int:
+        """First gain index (-1 if none)."""
+        return self.n_rows + 5 + (self.n_gauges if self.bias else 0) if self.gain else -1
+
+    @property
+    def ratio(self) -> slice:
+        return slice(self.n - self.n_rows, self.n)
+
+    @property
+    def n_nonlinear(self) -> int:
+        """Leading states that enter the bearing model nonlinearly (cage phases and δ_D)."""
+        return self.n_rows + 5
+
+
+class Acquisition(NamedTuple):
+    """Result of :meth:`BearingUKF.acquire`."""
+
+    #: Cage phase of each row at the step before the window's first sample (R,) [rad].
+    cage: np.ndarray
+    #: Displacement δ_D fitted over the window (5,) [m, rad].
+    delta: np.ndarray
+    #: Gauge offsets fitted over the window (G,) [m/m] (None without offset states).
+    bias: np.ndarray | None
+    #: Squared whitened residual of the refined fit [-] and of every hypothesis (H,).
+    cost: float
+    costs: np.ndarray
+    #: The hypotheses (H, R) [rad].
+    hypotheses: np.ndarray
+    #: Gauge samples in the window.
+    n_used: int
+
+
+class BlockResult(NamedTuple):
+    """Per-sample outputs of :meth:`BearingUKF.run_block` over K samples."""
+
+    #: Posterior state (K, n).
+    x: np.ndarray
+    #: Posterior 1σ of every state (K, n).
+    sigma: np.ndarray
+    #: Posterior covariance of δ_D (K, 5, 5).
+    P_delta: np.ndarray
+    #: Bearing loads (K, 5) [N, N m] and their covariance (K, 5, 5).
+    loads: np.ndarray
+    P_loads: np.ndarray
+    #: NIS (K,) (NaN without update) and its degrees of freedom (K,).
+    nis: np.ndarray
+    nis_dof: np.ndarray
+    #: log det S (K,) of the gauges in the NIS (for the likelihood; NaN without update).
+    logdet_S: np.ndarray
+    #: Joint gate rejected the sample (K,).
+    gated: np.ndarray
+    #: Gauges used (K, G), dropped by the per-gauge gate (K, G).
+    used: np.ndarray
+    rejected: np.ndarray
+    #: Innovation normalised by sqrt(S_gg) of every candidate gauge (K, G), NaN elsewhere.
+    innov_norm: np.ndarray
+    #: Cholesky fallbacks, flexible solves not converged, chord fallbacks to Newton (this block).
+    n_sqrt_fallback: int
+    n_unconverged: int
+    n_chord_fallback: int
+
+
+# ----------------------------------------------------------------------------------------- numba core
+@nb.njit(cache=True, fastmath=False)
+def _chol(A, L, n):
+    """Lower Cholesky factor of A (n×n) into L; False if A is not positive definite."""
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
+        d = math.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            t = A[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / d
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@nb.njit(cache=True, fastmath=False)
+def _sqrt_psd(A, L, n, eig_floor):
+    """Cholesky factor of A, or the eigenvalue-clipped square root V sqrt(max(w, floor)); True if fallback."""
+    if _chol(A, L, n):
+        return False
+    S = 0.5 * (A[:n, :n] + A[:n, :n].T)
+    w, V = np.linalg.eigh(S)
+    floor = eig_floor * max(w[-1], 0.0)
+    for j in range(n):
+        r = math.sqrt(max(w[j], floor))
+        for i in range(n):
+            L[i, j] = V[i, j] * r
+    return True
+
+
+@nb.njit(cache=True, fastmath=False)
+def _wrap(a, T):
+    return (a + 0.5 * T) % T - 0.5 * T
+
+
+@nb.njit(cache=True, fastmath=False)
+def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gate_mode, thr1, thrm, tol,
+               max_iter, chord_max, eig_floor, consts, row, coef, M, m0, K, scoef, use_tab, tab,
+               o_x, o_sig, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn, counters):
+    """Run the UKF over K samples in place (x, P, cw updated). See the module docstring."""
+    R = lay[0]
+    G = lay[1]
+    i_d = lay[2]
+    i_b = lay[3]
+    i_g = lay[4]
+    i_s = lay[5]
+    n_nl = lay[6]
+    n = x.shape[0]
+    Wm0, Wc0, Wi, cscale = wts[0], wts[1], wts[2], wts[3]
+    N = consts.shape[1]
+    n_sh = 2 * M + (1 if m0 else 0)
+    # scratch
+    Phi = np.zeros((N, n_sh))
+    T = np.zeros((N, n_sh))
+    Cs = np.zeros(N)
+    Sn = np.zeros(N)
+    Gi = np.zeros((N, G))
+    four = np.zeros(2 * K + 1)
+    phi_tmp = np.zeros(n_sh + 1)
+    dr0 = np.zeros(N)
+    dz0 = np.zeros(N)
+    nr = np.zeros(N)
+    dq = np.zeros(N)
+    c = np.zeros(n_sh)
+    c_mean = np.zeros(n_sh)
+    rhs = np.zeros(n_sh)
+    J = np.zeros((n_sh, n_sh))
+    J0 = np.zeros((n_sh, n_sh))
+    perm = np.zeros(n_sh, dtype=np.int64)
+    perm0 = np.zeros(n_sh, dtype=np.int64)
+    L = np.zeros((n, n))
+    cP = np.zeros((n, n))
+    n_sig = 2 * n + 1
+    n_slot = 1 + 2 * n_nl
+    H0 = np.zeros((n_slot, G))
+    FL = np.zeros((n_slot, 5))
+    slot_of = np.zeros(n_sig, dtype=np.int64)
+    Zs = np.zeros((n_sig, G))
+    Fs = np.zeros((n_sig, 5))
+    sig = np.zeros(n)
+    cage_r = np.zeros(R)
+    cage_last = np.zeros(R)
+    idx = np.zeros(G, dtype=np.int64)
+    zp = np.zeros(G)
+    S = np.zeros((G, G))
+    LS = np.zeros((G, G))
+    Pxz = np.zeros((n, G))
+    PFz = np.zeros((5, G))
+    nu = np.zeros(G)
+    y = np.zeros(G)
+    col = np.zeros(G)
+    tmp = np.zeros(G)
+    pos = np.zeros(G, dtype=np.int64)
+    Sm = np.zeros((G, G))
+    Wg = np.zeros((G, n))
+    WF = np.zeros((G, 5))
+    Fbar = np.zeros(5)
+    PFF = np.zeros((5, 5))
+    d = np.zeros(5)
+    eps = np.zeros(G)
+    Fp = np.zeros(5)
+    nonlin = np.zeros(n, dtype=np.bool_)
+    consider = np.zeros(n, dtype=np.bool_)
+    if lay[7] != 0:
+        for g in range(G):
+            if i_b >= 0:
+                consider[i_b + g] = True
+            if i_g >= 0:
+                consider[i_g + g] = True
+    n_fb = 0
+    n_unc = 0
+    n_chord_fb = 0
+    Kk = z.shape[0]
+    for k in range(Kk):
+        # ---------------- predict (closed form of the linear process model)
+        for r in range(R):
+            a = rho[r] * speed[k] * dt[k]
+            x[r] = _wrap(x[r] + a * (1.0 + x[i_s + r]), per[r])
+            for j in range(n):
+                P[r, j] += a * P[i_s + r, j]
+            for j in range(n):
+                P[j, r] += a * P[j, i_s + r]
+        for i in range(n):
+            P[i, i] += qd[i] * dt[k]
+        for i in range(n):
+            for j in range(i + 1, n):
+                v = 0.5 * (P[i, j] + P[j, i])
+                P[i, j] = v
+                P[j, i] = v
+        # ---------------- sigma points
+        for i in range(n):
+            for j in range(n):
+                cP[i, j] = cscale * P[i, j]
+        if _sqrt_psd(cP, L, n, eig_floor):
+            n_fb += 1
+        for i in range(n):
+            nz = False
+            for j in range(n_nl):
+                if L[j, i] != 0.0:
+                    nz = True
+            nonlin[i] = nz
+        # ---------------- model at the distinct sigma points: mean, then δ columns, then cage columns
+        for i in range(n_sig):
+            slot_of[i] = 0
+        first = True
+        for pass_ in range(2):
+            for i in range(-1, n):
+                if i == -1:
+                    if pass_ == 1:
+                        continue
+                elif not nonlin[i]:
+                    continue
+                else:
+                    moves_cage = False
+                    for r in range(R):
+                        if L[r, i] != 0.0:
+                            moves_cage = True
+                    if moves_cage != (pass_ == 1):
+                        continue
+                for sgn_i in range(2):
+                    if i == -1 and sgn_i == 1:
+                        continue
+                    sg = 1.0 if sgn_i == 0 else -1.0
+                    if i == -1:
+                        slot = 0
+                        for r in range(R):
+                            cage_r[r] = x[r]
+                        for j in range(5):
+                            d[j] = x[i_d + j]
+                    else:
+                        slot = 1 + 2 * i + sgn_i if i < n_nl else 0
+                        for r in range(R):
+                            cage_r[r] = x[r] + sg * L[r, i]
+                        for j in range(5):
+                            d[j] = x[i_d + j] + sg * L[i_d + j, i]
+                    same = not first
+                    for r in range(R):
+                        if not (cage_r[r] == cage_last[r]):
+                            same = False
+                    if not same:
+                        _geometry(cage_r, consts[0], row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn,
+                                  Gi, four, phi_tmp)
+                        for r in range(R):
+                            cage_last[r] = cage_r[r]
+                        first = False
+                    _displacement_terms(d, Cs, Sn, consts, dr0, dz0)
+                    if i == -1:
+                        for j in range(n_sh):
+                            c[j] = cw[j]
+                        it, ok = _flex_iterate(c, max_iter, tol, False, Phi, T, dr0, dz0, consts, J, perm, rhs,
+                                               nr, dq)
+                        if not ok:
+                            n_unc += 1
+                        for j in range(n_sh):
+                            c_mean[j] = c[j]
+                            cw[j] = c[j]
+                            perm0[j] = perm[j]
+                            for l in range(n_sh):
+                                J0[j, l] = J[j, l]
+                    else:
+                        for j in range(n_sh):
+                            c[j] = c_mean[j]
+                        it, ok = _flex_iterate(c, chord_max, tol, True, Phi, T, dr0, dz0, consts, J0, perm0,
+                                               rhs, nr, dq)
+                        if not ok:
+                            n_chord_fb += 1
+                            for j in range(n_sh):
+                                c[j] = c_mean[j]
+                            it, ok = _flex_iterate(c, max_iter, tol, False, Phi, T, dr0, dz0, consts, J, perm,
+                                                   rhs, nr, dq)
+                            if not ok:
+                                n_unc += 1
+                    _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, Fp)
+                    for g in range(G):
+                        H0[slot, g] = eps[g]
+                    for j in range(5):
+                        FL[slot, j] = Fp[j]
+                    if i >= 0:
+                        slot_of[1 + i + sgn_i * n] = slot
+        # ---------------- candidates
+        m = 0
+        for g in range(G):
+            if valid[k, g] and math.isfinite(z[k, g]):
+                idx[m] = g
+                m += 1
+            o_used[k, g] = False
+            o_rej[k, g] = False
+            o_inn[k, g] = np.nan
+        # ---------------- predicted measurements of all sigma points
+        for s in range(n_sig):
+            if s == 0:
+                for j in range(n):
+                    sig[j] = 0.0
+            else:
+                i = (s - 1) % n
+                sg = 1.0 if s <= n else -1.0
+                for j in range(n):
+                    sig[j] = sg * L[j, i]
+            sl = slot_of[s]
+            for a in range(m):
+                g = idx[a]
+                gain = 1.0 + (x[i_g + g] + sig[i_g + g] if i_g >= 0 else 0.0)
+                bias = x[i_b + g] + sig[i_b + g] if i_b >= 0 else 0.0
+                Zs[s, a] = gain * H0[sl, g] + bias
+            for j in range(5):
+                Fs[s, j] = FL[sl, j]
+        # weighted means
+        for a in range(m):
+            acc = Wm0 * Zs[0, a]
+            for s in range(1, n_sig):
+                acc += Wi * Zs[s, a]
+            zp[a] = acc
+        for j in range(5):
+            acc = Wm0 * Fs[0, j]
+            for s in range(1, n_sig):
+                acc += Wi * Fs[s, j]
+            Fbar[j] = acc
+        for s in range(n_sig):
+            for a in range(m):
+                Zs[s, a] -= zp[a]
+            for j in range(5):
+                Fs[s, j] -= Fbar[j]
+        # covariances S, PFF, PFz, Pxz (dX = ±L_i, wrapped for the angles)
+        for a in range(m):
+            for b in range(a, m):
+                acc = Wc0 * Zs[0, a] * Zs[0, b]
+                for s in range(1, n_sig):
+                    acc += Wi * Zs[s, a] * Zs[s, b]
+                S[a, b] = acc
+                S[b, a] = acc
+            S[a, a] += rdiag[idx[a]]
+        for j in range(5):
+            for l in range(j, 5):
+                acc = Wc0 * Fs[0, j] * Fs[0, l]
+                for s in range(1, n_sig):
+                    acc += Wi * Fs[s, j] * Fs[s, l]
+                PFF[j, l] = acc
+                PFF[l, j] = acc
+            for a in range(m):
+                acc = Wc0 * Fs[0, j] * Zs[0, a]
+                for s in range(1, n_sig):
+                    acc += Wi * Fs[s, j] * Zs[s, a]
+                PFz[j, a] = acc
+        for j in range(n):
+            for a in range(m):
+                acc = 0.0
+                for i in range(n):
+                    lv = L[j, i]
+                    if lv != 0.0:
+                        if j < R:
+                            lv = _wrap(lv, per[j])
+                        acc += lv * (Zs[1 + i, a] - Zs[1 + n + i, a])
+                Pxz[j, a] = Wi * acc
+        # ---------------- innovation, gates
+        for a in range(m):
+            nu[a] = z[k, idx[a]] - zp[a]
+            o_inn[k, idx[a]] = nu[a] / math.sqrt(S[a, a])
+        if m > 0 and gate_mode == 2:
+            keep = 0
+            for a in range(m):
+                if nu[a] * nu[a] / S[a, a] <= thr1:
+                    pos[keep] = a
+                    keep += 1
+                else:
+                    o_rej[k, idx[a]] = True
+            if keep != m:
+                for a in range(keep):  # pos is increasing: compact rows, then columns, in place
+                    p = pos[a]
+                    idx[a] = idx[p]
+                    nu[a] = nu[p]
+                    for b in range(m):
+                        S[a, b] = S[p, b]
+                for a in range(keep):
+                    for b in range(keep):
+                        S[a, b] = S[a, pos[b]]
+                    for j in range(n):
+                        Pxz[j, a] = Pxz[j, pos[a]]
+                    for j in range(5):
+                        PFz[j, a] = PFz[j, pos[a]]
+                m = keep
+        o_dof[k] = m
+        o_gated[k] = False
+        o_nis[k] = np.nan
+        o_ld[k] = np.nan
+        updated = False
+        if m > 0:
+            for a in range(m):
+                for b in range(m):
+                    Sm[a, b] = S[a, b]
+            if _sqrt_psd(Sm, LS, m, eig_floor):
+                n_fb += 1
+                tri = False
+            else:
+                tri = True
+            # y = S^{-1} nu via the square root LS (LS LS^T = S); W = LS^{-1} Pxz^T, WF = LS^{-1} PFz^T
+            _solve_lower(LS, m, nu, y, tri)
+            nis = 0.0
+            logdet = 0.0
+            for a in range(m):
+                nis += y[a] * y[a]
+                logdet += 2.0 * math.log(abs(LS[a, a])) if tri else 0.0
+            if not tri:
+                logdet = np.linalg.slogdet(Sm[:m, :m])[1]
+            o_nis[k] = nis
+            o_ld[k] = logdet
+            if gate_mode >= 1 and nis > thrm[m]:
+                o_gated[k] = True
+            else:
+                updated = True
+                for a in range(m):
+                    o_used[k, idx[a]] = True
+                for j in range(n):
+                    for a in range(m):
+                        col[a] = Pxz[j, a]
+                    _solve_lower(LS, m, col, tmp, tri)
+                    for a in range(m):
+                        Wg[a, j] = tmp[a]
+                for j in range(5):
+                    for a in range(m):
+                        col[a] = PFz[j, a]
+                    _solve_lower(LS, m, col, tmp, tri)
+                    for a in range(m):
+                        WF[a, j] = tmp[a]
+                # x += Pxz S^-1 nu = W^T y ; P -= W^T W
+                for j in range(n):
+                    if consider[j]:
+                        continue
+                    acc = 0.0
+                    for a in range(m):
+                        acc += Wg[a, j] * y[a]
+                    x[j] += acc
+                for r in range(R):
+                    x[r] = _wrap(x[r], per[r])
+                for i in range(n):
+                    for j in range(i, n):
+                        if consider[i] and consider[j]:
+                            continue  # Schmidt: the consider block keeps its covariance
+                        acc = 0.0
+                        for a in range(m):
+                            acc += Wg[a, i] * Wg[a, j]
+                        v = P[i, j] - acc
+                        P[i, j] = v
+                        P[j, i] = v
+                for j in range(5):
+                    acc = 0.0
+                    for a in range(m):
+                        acc += WF[a, j] * y[a]
+                    Fbar[j] += acc
+                    for l in range(j, 5):
+                        acc = 0.0
+                        for a in range(m):
+                            acc += WF[a, j] * WF[a, l]
+                        v = PFF[j, l] - acc
+                        PFF[j, l] = v
+                        PFF[l, j] = v
+        # ---------------- outputs
+        for j in range(n):
+            o_x[k, j] = x[j]
+            o_sig[k, j] = math.sqrt(max(P[j, j], 0.0))
+        for j in range(5):
+            o_F[k, j] = Fbar[j]
+            for l in range(5):
+                o_Pd[k, j, l] = P[i_d + j, i_d + l]
+                o_PF[k, j, l] = PFF[j, l]
+    counters[0] += n_fb
+    counters[1] += n_unc
+    counters[2] += n_chord_fb
+
+
+@nb.njit(cache=True, fastmath=False)
+def _solve_lower(LS, m, b, out, tri):
+    """out = LS^{-1} b (forward substitution) for a triangular LS; least squares for a fallback root."""
+    if tri:
+        for a in range(m):
+            acc = b[a]
+            for j in range(a):
+                acc -= LS[a, j] * out[j]
+            out[a] = acc / LS[a, a]
+    else:
+        sol = np.linalg.lstsq(LS[:m, :m], b[:m])[0]
+        for a in range(m):
+            out[a] = sol[a]
+
+
+# --------------------------------------------------------------------------------------- Python side
+def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> np.ndarray:
+    """(Wm0, Wc0, Wi, c) of Merwe's scaled sigma points for n states (as filterpy's)."""
+    lam = alpha**2 * (n + kappa) - n
+    c = n + lam
+    if not c > 0:
+        raise ValueError(f"n + lambda = {c} must be > 0 (alpha={alpha}, kappa={kappa})")
+    return np.array([lam / c, lam / c + 1.0 - alpha**2 + beta, 0.5 / c, c])
+
+
+class BearingUKF:
+    """The bearing UKF over blocks of strain samples (module docstring: model and equations).
+
+    Parameters
+    ----------
+    measurement : the strain observation model (balls, ring model truncated to M, strain influence).
+    config : tuning.
+    theta : ring compliance evaluation of the compiled model, ``"series"`` (exact) or ``"table"``.
+    """
+
+    def __init__(self, measurement: StrainMeasurement, config: BearingUKFConfig = BearingUKFConfig(),
+                 theta: str = "series"):
+        from scipy.stats import chi2
+
+        self.measurement = measurement
+        self.config = config
+        self.fast = FastStrainMeasurement(measurement, theta=theta)
+        balls = measurement.balls
+        rows = balls.bearing.rows
+        self.n_rows = len(rows)
+        self.n_gauges = measurement.n_gauges
+        self.layout = StateLayout(self.n_rows, self.n_gauges, config.bias_states, config.gain_states)
+        lay = self.layout
+        #: Nominal cage ratio per row [-] and ball spacing 2π/Z per row [rad].
+        self.rho = np.array([nominal_cage_ratio(r) for r in rows])
+        self.period = np.array([_TWO_PI / r.n_balls for r in rows])
+        n = lay.n
+        q = np.zeros(n)
+        q[lay.cage] = config.q_cage
+        q[lay.delta] = config.q_delta
+        if lay.bias:
+            q[lay.i_bias:lay.i_bias + self.n_gauges] = config.q_bias
+        if lay.gain:
+            q[lay.i_gain:lay.i_gain + self.n_gauges] = config.q_gain
+        q[lay.ratio] = config.q_ratio
+        #: Process-noise density per state (diagonal) [unit²/s].
+        self.q = q
+        r = config.noise_rms**2 + config.model_error_rms**2
+        if not lay.bias:
+            r += config.sigma0_bias**2
+        #: Measurement-noise variance per gauge [(m/m)²].
+        self.rdiag = np.full(self.n_gauges, r)
+        self._r_sd = math.sqrt(float(self.rdiag[0]))
+        self.weights = merwe_weights(n, config.alpha, config.beta, config.kappa)
+        self.thr1 = float(chi2.ppf(config.gate_probability, 1))
+        self.thrm = np.r_[np.inf, chi2.ppf(config.gate_probability, np.arange(1, self.n_gauges + 1))]
+        self._lay = np.array([self.n_rows, self.n_gauges, lay.delta.start, lay.i_bias, lay.i_gain,
+                              lay.ratio.start, lay.n_nonlinear, int(config.gauge_errors == "consider")],
+                             dtype=np.int64)
+        self.counters = np.zeros(3, dtype=np.int64)
+
+    # -- state ------------------------------------------------------------------------------------
+    def initial(self, cage, delta=None, bias=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Initial (x, P, warm-start modal coordinates) for cage phases ``cage`` (R,) [rad].
+
+        The cage phases get a 1σ of a quarter of the acquisition grid step; δ_D starts at ``delta``
+        (default 0, the preloaded unloaded bearing) with ``sigma0_delta``.
+        """
+        cfg, lay = self.config, self.layout
+        x = np.zeros(lay.n)
+        x[lay.cage] = (np.asarray(cage, float) + 0.5 * self.period) % self.period - 0.5 * self.period
+        if delta is not None:
+            x[lay.delta] = delta
+        if bias is not None and lay.bias:
+            x[lay.i_bias:lay.i_bias + self.n_gauges] = bias
+        s = np.zeros(lay.n)
+        s[lay.cage] = self.period / cfg.n_phase / 4.0
+        s[lay.delta] = cfg.sigma0_delta
+        if lay.bias:
+            s[lay.i_bias:lay.i_bias + self.n_gauges] = cfg.sigma0_bias
+        if lay.gain:
+            s[lay.i_gain:lay.i_gain + self.n_gauges] = cfg.sigma0_gain
+        s[lay.ratio] = cfg.sigma0_ratio
+        return x, np.diag(s**2), np.zeros(self.fast.n_coords)
+
+    def hypotheses(self) -> np.ndarray:
+        """Cage-phase hypotheses of the acquisition, (n_phase^R, R) [rad]."""
+        g = [(np.arange(self.config.n_phase) + 0.5) / self.config.n_phase * T - 0.5 * T for T in self.period]
+        return np.stack(np.meshgrid(*g, indexing="ij"), axis=-1).reshape(-1, self.n_rows)
+
+    # -- filtering --------------------------------------------------------------------------------
+    def run_block(self, x, P, cw, z, valid, speed, dt, gate: str | None = None) -> BlockResult:
+        """Filter K samples in place: ``x`` (n,), ``P`` (n, n), ``cw`` (n_c,) are updated.
+
+        ``z`` (K, G) [m/m]; ``valid`` (K, G) bool (False: the gauge drops out of that sample);
+        ``speed`` (K,) shaft speed [rad/s]; ``dt`` (K,) time since the previous sample [s];
+        ``gate`` overrides ``config.gate``.
+        """
+        cfg = self.config
+        z = np.ascontiguousarray(z, dtype=float)
+        Kk, G = z.shape
+        if G != self.n_gauges:
+            raise ValueError(f"strain has {G} gauges, the measurement model {self.n_gauges}")
+        valid = np.ascontiguousarray(valid, dtype=np.bool_)
+        speed = np.ascontiguousarray(np.broadcast_to(speed, (Kk,)), dtype=float)
+        dt = np.ascontiguousarray(np.broadcast_to(dt, (Kk,)), dtype=float)
+        n = self.layout.n
+        o_x = np.empty((Kk, n))
+        o_sig = np.empty((Kk, n))
+        o_Pd = np.empty((Kk, 5, 5))
+        o_F = np.empty((Kk, 5))
+        o_PF = np.empty((Kk, 5, 5))
+        o_nis = np.empty(Kk)
+        o_dof = np.zeros(Kk, dtype=np.int64)
+        o_ld = np.empty(Kk)
+        o_gated = np.zeros(Kk, dtype=np.bool_)
+        o_used = np.zeros((Kk, G), dtype=np.bool_)
+        o_rej = np.zeros((Kk, G), dtype=np.bool_)
+        o_inn = np.empty((Kk, G))
+        cnt = np.zeros(3, dtype=np.int64)
+        gm = GATE_MODES.index(cfg.gate if gate is None else gate)
+        _ukf_block(x, P, cw, z, valid, speed, dt, self.q, self.rdiag, self.rho, self.period, self._lay,
+                   self.weights, gm, self.thr1, self.thrm, cfg.tol, cfg.max_iter, cfg.chord_max, cfg.eig_floor,
+                   *self.fast.model_arrays, o_x, o_sig, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used,
+                   o_rej, o_inn, cnt)
+        self.counters += cnt
+        return BlockResult(o_x, o_sig, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
+                           int(cnt[0]), int(cnt[1]), int(cnt[2]))
+
+    def _window_residual(self, delta, theta0, adv, z, valid, bias=None):
+        """Whitened residuals (H, K, G) of z − h(δ_h, θ0_h + adv_k) − b_h for H hypotheses (gains 0)."""
+        H, Kw = delta.shape[0], adv.shape[0]
+        d = np.repeat(delta, Kw, axis=0)
+        cage = (theta0[:, None, :] + adv[None, :, :]).reshape(H * Kw, -1)
+        eps, _ = self.fast.h(d, cage, tol=self.config.tol, max_iter=self.config.max_iter)
+        eps = eps.reshape(H, Kw, -1)
+        if bias is not None:
+            eps = eps + bias[:, None, :]
+        r = (z[None] - eps) / self._r_sd
+        return np.where(valid[None], r, 0.0)
+
+    def _gn(self, p, n_theta, theta_fixed, adv, z, valid, n_gn):
+        """Gauss–Newton on p = (θ0 (n_theta), δ_D (5), b (G if bias states)) per hypothesis, (H, n_p).
+
+        The offsets have the prior N(0, sigma0_bias²) (they are not identifiable from one window's mean
+        strain alone). Returns (p, cost (H,)).
+        """
+        R, G = self.n_rows, self.n_gauges
+        nb = G if self.layout.bias else 0
+        sc = np.r_[np.full(n_theta, 1e-5), [1e-8] * 3, [1e-7] * 2]
+        sb = self.config.sigma0_bias
+
+        def unpack(q):
+            th = q[:, :R] if n_theta else theta_fixed
+            d = q[:, n_theta:n_theta + 5]
+            b = q[:, n_theta + 5:] if nb else None
+            return d, th, b
+
+        def resid(q):
+            d, th, b = unpack(q)
+            r = self._window_residual(d, th, adv, z, valid, b).reshape(q.shape[0], -1)
+            if nb:
+                r = np.concatenate([r, q[:, n_theta + 5:] / sb], axis=1)
+            return r
+
+        H = p.shape[0]
+        for _ in range(n_gn):
+            r0 = resid(p)
+            Jm = np.empty(r0.shape + (p.shape[1],))
+            for j in range(n_theta + 5):
+                q = p.copy()
+                q[:, j] += sc[j]
+                Jm[..., j] = (resid(q) - r0) / sc[j]
+            if nb:  # the residual is affine in the offsets: exact columns
+                Kw = z.shape[0]
+                Jb = -np.broadcast_to(np.eye(G), (Kw, G, G)).reshape(Kw * G, G) / self._r_sd
+                Jb = Jb * valid.reshape(-1, 1)
+                Jm[:, :Kw * G, n_theta + 5:] = Jb[None]
+                Jm[:, Kw * G:, n_theta + 5:] = np.eye(G) / sb
+            step = np.stack([np.linalg.lstsq(Jm[h], -r0[h], rcond=None)[0] for h in range(H)])
+            p = p + step
+        return p, (resid(p) ** 2).sum(axis=1)
+
+    def acquire(self, z, valid, speed, dt, n_gn: int = 4) -> Acquisition:
+        """Initial cage phases, displacement and gauge offsets from a window ``z`` (K, G) by least squares.
+
+        For every hypothesis of :meth:`hypotheses` the cage phases follow the nominal kinematics,
+        θ_r,k = θ_r,0 + ρ_r Σ_{j≤k} Ω_j Δt_j, and (δ_D, b) is fitted by Gauss–Newton (``n_gn`` steps, gains
+        zero, the offsets with their prior); the hypothesis with the least cost is then refined jointly in
+        (θ_0, δ_D, b). The phase grid must be finer than the basin of the ball-pass ambiguity (2π/Z per row),
+        hence ``n_phase`` ≥ 4.
+        """
+        valid = valid & np.isfinite(z)
+        z = np.where(valid, z, 0.0)
+        adv = np.cumsum(np.asarray(speed, float) * np.asarray(dt, float))[:, None] * self.rho[None, :]
+        hyps = self.hypotheses()
+        H, R = len(hyps), self.n_rows
+        nb = self.n_gauges if self.layout.bias else 0
+        p0 = np.zeros((H, 5 + nb))
+        p, cost = self._gn(p0, 0, hyps, adv, z, valid, n_gn)
+        b = int(np.argmin(cost))
+        q, cref = self._gn(np.r_[hyps[b], p[b]][None], R, None, adv, z, valid, n_gn)
+        q = q[0]
+        theta = (q[:R] + 0.5 * self.period) % self.period - 0.5 * self.period
+        return Acquisition(theta, q[R:R + 5], q[R + 5:] if nb else None, float(cref[0]), cost, hyps,
+                           int(valid.sum()))
+
+    # -- single-point model (the filterpy reference's hx) -----------------------------------------
+    def hx_point(self, x, cw) -> np.ndarray:
+        """Gauge strains (G,) of one state ``x`` (n,), flexible solve to ``config.tol`` from ``cw``."""
+        lay = self.layout
+        eps, _, _, _ = self.fast.h_full(x[lay.delta][None, :], x[lay.cage][None, :], cw,
+                                        tol=self.config.tol, max_iter=self.config.max_iter)
+        eps = eps[0]
+        if lay.gain:
+            eps = eps * (1.0 + x[lay.i_gain:lay.i_gain + self.n_gauges])
+        if lay.bias:
+            eps = eps + x[lay.i_bias:lay.i_bias + self.n_gauges]
+        return eps
+
+    def loads_point(self, x, cw):
+        """Bearing loads (5,) [N, N m] and modal coordinates of one state (flexible solve to tol)."""
+        lay = self.layout
+        _, c, _, F = self.fast.h_full(x[lay.delta][None, :], x[lay.cage][None, :], cw, tol=self.config.tol,
+                                      max_iter=self.config.max_iter)
+        return F[0], c[0]
+
+    def fx_point(self, x, dt, speed):
+        """The process model of one state (the filterpy reference's fx)."""
+        lay = self.layout
+        y = np.array(x, dtype=float)
+        a = self.rho * speed * dt
+        y[lay.cage] = y[lay.cage] + a * (1.0 + y[lay.ratio])
+        return y
+
+
+def run_filterpy_reference(ukf: BearingUKF, x0, P0, cw0, z, valid, speed, dt):
+    """The same filter through ``filterpy.kalman.UnscentedKalmanFilter`` (the reference implementation).
+
+    Same model, tuning and per-step data as :meth:`BearingUKF.run_block`: ``fx`` = :meth:`BearingUKF.fx_point`
+    and ``hx`` = :meth:`BearingUKF.hx_point` one sigma point at a time (the compiled single-point model,
+    flexible solve to ``config.tol`` warm-started from the solution at the prior mean); a masked gauge is
+    removed from z, hx and R for that step. Requires ``gate="off"`` and ``gauge_errors="estimate"``
+    (filterpy has neither a gate nor consider states). Returns (x (K, n), P (K, n, n), nis (K,)).
+    """
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    cfg, lay = ukf.config, ukf.layout
+    if cfg.gate != "off" or (cfg.gauge_errors != "estimate" and (lay.bias or lay.gain)):
+        raise ValueError("the filterpy reference needs gate='off' and gauge_errors='estimate'")
+    n, G = lay.n, ukf.n_gauges
+    per = ukf.period
+    R = ukf.n_rows
+
+    def wrap(v):
+        v = np.array(v, dtype=float)
+        v[:R] = (v[:R] + 0.5 * per) % per - 0.5 * per
+        return v
+
+    def mean_fn(sig, Wm):
+        m = np.dot(Wm, sig)
+        for r in range(R):
+            k = _TWO_PI / per[r]
+            m[r] = math.atan2(Wm @ np.sin(sig[:, r] * k), Wm @ np.cos(sig[:, r] * k)) / k
+        return m
+
+    pts = MerweScaledSigmaPoints(n, cfg.alpha, cfg.beta, cfg.kappa)
+    f = UnscentedKalmanFilter(n, G, float(dt[0]), hx=None, fx=None, points=pts, x_mean_fn=mean_fn,
+                              residual_x=lambda a, b: wrap(np.subtract(a, b)), state_add=lambda a, b: wrap(np.add(a, b)))
+    f.x = np.array(x0, float)
+    f.P = np.array(P0, float)
+    cw = np.array(cw0, float)
+    K = z.shape[0]
+    xs, Ps, nis = np.empty((K, n)), np.empty((K, n, n)), np.full(K, np.nan)
+    Rfull = np.diag(ukf.rdiag)
+    for k in range(K):
+        f.Q = np.diag(ukf.q * dt[k])
+        f.predict(dt=dt[k], fx=lambda s, dt_, w=speed[k]: ukf.fx_point(s, dt_, w))
+        _, cw = ukf.loads_point(f.x, cw)  # warm start of hx at this step: the solution at the prior mean
+        use = np.flatnonzero(valid[k] & np.isfinite(z[k]))
+        if use.size == 0:
+            f.update(None)
+        else:
+            f.update(z[k, use], R=Rfull[np.ix_(use, use)], hx=lambda s, c=cw, u=use: ukf.hx_point(s, c)[u])
+            nis[k] = float(f.y @ f.SI @ f.y)
+        xs[k], Ps[k] = f.x, f.P
+    return xs, Ps, nis

@@ -1,0 +1,127 @@
+"""The bearing UKF (estimator/_bearing_ukf.py): filterpy equivalence, the NumPy-model oracle, contracts.
+
+Oracles: ``filterpy.kalman.UnscentedKalmanFilter`` with the same single-point model (``run_filterpy_reference``)
+and the generic NumPy UKF (``estimator/_ukf.py``, itself tested against filterpy and the Kalman filter).
+Tolerance for equivalence: 1e-9 of each state's scale (its prior 1σ), flexible solves converged to 1e-9 N.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flexbearing.estimator._bearing_ukf import BearingUKF, BearingUKFConfig, run_filterpy_reference
+from flexbearing.model import ball_set, hbu3
+from flexbearing.model._measurement import StrainMeasurement
+from flexbearing.model._strain import StrainModel
+from flexbearing.replay._ringfile import default_ring_model
+
+
+@pytest.fixture(scope="module")
+def meas(ring_fe):
+    from flexbearing.replay import _truth
+
+    sm = StrainModel(ring_fe.strain_azimuth, ring_fe.strain, _truth.default_layout_from(ring_fe.gauges))
+    return StrainMeasurement(ball_set(hbu3()), default_ring_model().truncated(6), sm)
+
+
+def _data(ukf, K, seed, masked=True):
+    """Strain of a slowly moving truth (with offsets) plus 1 µε noise; some gauges masked."""
+    rng = np.random.default_rng(seed)
+    lay = ukf.layout
+    x, _, cw = ukf.initial([0.03, -0.05], [8e-6, -1e-6, 1e-6, 1e-5, -3e-5])
+    speed, dt = 104.7, 5e-4
+    z = np.empty((K, ukf.n_gauges))
+    xt = x.copy()
+    if lay.bias:
+        xt[lay.i_bias:lay.i_bias + ukf.n_gauges] = rng.normal(0, 3e-6, ukf.n_gauges)
+    for k in range(K):
+        xt = ukf.fx_point(xt, dt, speed)
+        xt[lay.delta] += rng.normal(0, 2e-9, 5)
+        z[k] = ukf.hx_point(xt, cw) + rng.normal(0, 1e-6, ukf.n_gauges)
+    valid = np.ones(z.shape, bool)
+    if masked:
+        valid[5:9, 2] = False
+        valid[12, :] = False
+        z[20, 6] = np.nan
+    return x, z, valid, np.full(K, speed), np.full(K, dt)
+
+
+def test_fast_path_equals_filterpy(meas):
+    cfg = BearingUKFConfig(gate="off", tol=1e-9, gauge_errors="estimate")
+    ukf = BearingUKF(meas, cfg, theta="series")
+    x0, z, valid, speed, dt = _data(ukf, 40, 1)
+    _, P0, cw0 = ukf.initial(x0[:2], x0[ukf.layout.delta])
+    P0 = P0 * 0.05
+    r = ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z, valid, speed, dt)
+    xs, Ps, nis = run_filterpy_reference(ukf, x0, P0, cw0, z, valid, speed, dt)
+    scale = np.sqrt(np.diag(P0))
+    err = np.abs(r.x - xs) / scale
+    assert err.max() < 1e-9, f"max relative state difference {err.max():.2e}"
+    assert np.allclose(r.sigma, np.sqrt(np.einsum("kii->ki", Ps)), rtol=1e-7, atol=0)
+    ok = np.isfinite(nis)
+    assert np.array_equal(ok, np.isfinite(r.nis))
+    assert np.allclose(r.nis[ok], nis[ok], rtol=1e-7)
+    assert r.nis_dof[12] == 0 and r.nis_dof[5] == 7 and r.nis_dof[20] == 7
+
+
+def test_kernel_equals_numpy_ukf(meas):
+    """One block of the compiled filter equals the generic UKF with the single-point model."""
+    from flexbearing.estimator._ukf import UKFSettings, run_ukf
+
+    ukf = BearingUKF(meas, BearingUKFConfig(gate="off", tol=1e-10), theta="series")
+    x0, z, valid, speed, dt = _data(ukf, 25, 2)
+    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.delta])
+    P0 = P0 * 0.05
+    st = UKFSettings(angle_indices=(0, 1), angle_periods=tuple(ukf.period), process_noise="density")
+    fx = lambda s, dt_, p: np.array([ukf.fx_point(v, dt_, p) for v in s])  # noqa: E731
+    h = lambda s, p: np.array([ukf.hx_point(v, cw) for v in s])  # noqa: E731
+    ref = run_ukf(x0, P0, z, h, np.diag(ukf.q), np.diag(ukf.rdiag), fx=fx, dt=dt, params=list(speed),
+                  masks=valid, settings=st)
+    r = ukf.run_block(x0.copy(), P0.copy(), cw.copy(), z, valid, speed, dt)
+    scale = np.sqrt(np.diag(P0))
+    assert (np.abs(r.x - ref.x) / scale).max() < 1e-7
+
+
+def test_loads_against_posterior_push(meas):
+    """The augmented-state loads agree with the bearing model at the posterior mean within their 1σ/10."""
+    ukf = BearingUKF(meas, BearingUKFConfig(), theta="series")
+    x0, z, valid, speed, dt = _data(ukf, 60, 3, masked=False)
+    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.delta])
+    x, P = x0.copy(), P0 * 0.05
+    r = ukf.run_block(x, P, cw, z, valid, speed, dt)
+    F_mean, _ = ukf.loads_point(r.x[-1], cw)
+    sd = np.sqrt(np.diag(r.P_loads[-1]))
+    assert np.all(np.abs(r.loads[-1] - F_mean) < 0.1 * sd + 1.0)
+
+
+def test_per_gauge_gate_drops_a_spike(meas):
+    ukf = BearingUKF(meas, BearingUKFConfig(gate="per_gauge"), theta="series")
+    x0, z, valid, speed, dt = _data(ukf, 30, 4, masked=False)
+    z[25, 3] += 200e-6  # a 200 µε spike on gauge 3
+    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.delta])
+    r = ukf.run_block(x0.copy(), P0 * 0.05, cw, z, valid, speed, dt)
+    assert r.rejected[25, 3] and r.rejected.sum() == 1
+    assert r.nis_dof[25] == 7 and not r.used[25, 3] and r.used[25].sum() == 7
+
+
+def test_acquisition_finds_the_cage_phases(meas):
+    ukf = BearingUKF(meas, BearingUKFConfig(), theta="series")
+    x0, z, valid, speed, dt = _data(ukf, 60, 5, masked=False)
+    a = ukf.acquire(z, valid, speed, dt)
+    T = ukf.period
+    err = (a.cage - x0[:2] + T / 2) % T - T / 2
+    assert np.all(np.abs(err) < 0.03 * T), err  # 0.7°; the UKF starts with σ = T/24
+    # offsets of 3 µε (drawn) are confounded with δ over one window: within the UKF's initial 1σ (1.5 µm)
+    assert np.allclose(a.delta[:3], x0[2:5], atol=2e-6)
+
+
+def test_config_errors():
+    with pytest.raises(ValueError, match="unknown key"):
+        BearingUKFConfig.from_dict({"q_dleta": [1, 2, 3, 4, 5]})
+    with pytest.raises(ValueError, match="q_delta: expected 5"):
+        BearingUKFConfig(q_delta=(1.0, 2.0))
+    with pytest.raises(ValueError, match="gate"):
+        BearingUKFConfig(gate="sometimes")
+    with pytest.raises(ValueError, match="cannot both be 0"):
+        BearingUKFConfig(noise_rms=0.0, model_error_rms=0.0)
