@@ -127,7 +127,7 @@ class BearingUKFConfig:
     #: ``"consider"`` (Schmidt–Kalman: their uncertainty and correlations are carried, never updated).
     gauge_errors: str = "estimate"
     #: Carry gauge gain errors as states (else ignored beyond ``model_error_rms``).
-    gain_states: bool = True
+    gain_states: bool = False
     #: Innovation gate: ``off``, ``joint`` or ``per_gauge``.
     gate: str = "per_gauge"
     #: χ² probability of the gate thresholds [-] (0.9999: one false rejection per 10⁴ tests).
@@ -142,6 +142,8 @@ class BearingUKFConfig:
     n_phase: int = 6
     #: Length of the acquisition window [s].
     acquire_s: float = 0.03
+    #: Window of the joint refinement of the acquisition (phases, δ_D, offsets) [s].
+    refine_s: float = 0.05
     #: Re-acquire the cage phases after this many consecutive samples rejected by the joint gate.
     reacquire_gated: int = 100
     #: Re-acquire after a data gap longer than this [s].
@@ -931,9 +933,12 @@ class BearingUKF:
         hyps = self.hypotheses()
         H, R = len(hyps), self.n_rows
         nb = self.n_gauges if self.layout.bias else 0
+        nh = min(z.shape[0], max(8, int(round(self.config.acquire_s / float(np.median(dt))))))
         p0 = np.zeros((H, 5 + nb))
-        p, cost = self._gn(p0, 0, hyps, adv, z, valid, n_gn)
+        p, cost = self._gn(p0, 0, hyps, adv[:nh], z[:nh], valid[:nh], n_gn)
         b = int(np.argmin(cost))
+        # refinement over the whole window (refine_s): the ripple over many ball positions separates the
+        # offsets from δ_D far better than the short hypothesis window
         q, cref = self._gn(np.r_[hyps[b], p[b]][None], R, None, adv, z, valid, n_gn)
         q = q[0]
         theta = (q[:R] + 0.5 * self.period) % self.period - 0.5 * self.period

@@ -1,0 +1,96 @@
+"""``flexbearing bench``: speed of the fast bearing UKF against the filterpy reference, same run, same data.
+
+Both filter the same segment of the shipped sample log (``recordings/rig-case-1.mcap``, or ``--log``) from
+the same acquired initial state, with the same model and tuning (gate off, offset/gain states estimated,
+as filterpy has neither a gate nor consider states). The fast path is timed over ``--samples`` samples
+after a JIT warm-up; filterpy over ``--filterpy-samples``. ``realtime_factor`` = sample period / time per
+sample at the log's rate. ``threads``: the kernel is serial (one core). ``peak_rss_mb`` is this process's
+peak; ``peak_rss_mb_1h`` (a one-hour replay) is not measured yet and reported as null.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import time
+from pathlib import Path
+
+
+def add_subcommand(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("bench", help="benchmark the UKF against the filterpy reference",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--log", default=None, help="strain log (default: the shipped recordings/rig-case-1.mcap)")
+    p.add_argument("--shapes", type=int, default=6, help="ring shapes M (default 6)")
+    p.add_argument("--samples", type=int, default=2000, help="samples timed for the fast UKF (default 2000)")
+    p.add_argument("--filterpy-samples", type=int, default=40, help="samples timed for filterpy (default 40)")
+    p.add_argument("--theta", choices=("table", "series"), default="table", help="ring compliance evaluation")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(handler=run)
+    return p
+
+
+def _default_log() -> Path:
+    here = Path(__file__).resolve().parent.parent / "recordings" / "rig-case-1.mcap"
+    if here.exists():
+        return here
+    raise FileNotFoundError("no default log: pass --log FILE.mcap (the sample recordings ship with the repository)")
+
+
+def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
+    import numpy as np
+
+    from flexbearing.estimator._bearing_ukf import BearingUKFConfig, run_filterpy_reference
+
+    from ._log import open_log
+    from ._replay import ReplayConfig, build_ukf
+
+    cfg = ReplayConfig(ukf=BearingUKFConfig(shapes=shapes, gate="off", gauge_errors="estimate"), theta=theta)
+    ukf = build_ukf(cfg)
+    with open_log(log_path) as lg:
+        blocks = list(lg.iter_blocks(t_end=(n_fast + 200) / lg.metadata.sample_rate_hz))
+        fs = lg.metadata.sample_rate_hz
+    z = np.concatenate([b.strain for b in blocks])
+    v = np.concatenate([b.valid for b in blocks])
+    w = np.concatenate([b.shaft_speed for b in blocks])
+    dt = np.full(z.shape[0], 1.0 / fs)
+    nA = int(round(ukf.config.acquire_s * fs))
+    a = ukf.acquire(z[:nA], v[:nA], w[:nA], dt[:nA])
+    x0, P0, cw0 = ukf.initial(a.cage, a.delta, a.bias)
+    ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:5], v[:5], w[:5], dt[:5])  # JIT warm-up
+    n_fast = min(n_fast, z.shape[0])
+    best = math.inf
+    for _ in range(3):
+        t0 = time.perf_counter()
+        ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:n_fast], v[:n_fast], w[:n_fast], dt[:n_fast])
+        best = min(best, time.perf_counter() - t0)
+    us_fast = best / n_fast * 1e6
+    t0 = time.perf_counter()
+    run_filterpy_reference(ukf, x0, P0, cw0, z[:n_fp], v[:n_fp], w[:n_fp], dt[:n_fp])
+    us_fp = (time.perf_counter() - t0) / n_fp * 1e6
+    n = ukf.layout.n
+    return {"log": str(log_path), "shapes": shapes, "theta": theta, "n_states": n, "n_sigma": 2 * n + 1,
+            "flexible_solves_per_sample": 1 + 2 * ukf.layout.n_nonlinear, "threads": 1,
+            "sample_rate_hz": fs, "ukf_us_per_sample": us_fast, "filterpy_us_per_sample": us_fp,
+            "speedup": us_fp / us_fast, "realtime_factor": 1e6 / fs / us_fast,
+            "filterpy_realtime_factor": 1e6 / fs / us_fp, "samples_timed": {"ukf": n_fast, "filterpy": n_fp},
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "peak_rss_mb_1h": None}
+
+
+def run(args) -> int:
+    log_path = Path(args.log) if args.log else _default_log()
+    if not log_path.exists():
+        raise FileNotFoundError(f"{log_path}: no such file")
+    res = bench(log_path, args.shapes, args.samples, args.filterpy_samples, args.theta)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(f"bearing UKF, M = {res['shapes']}, {res['n_states']} states, {res['n_sigma']} sigma points, "
+          f"{res['flexible_solves_per_sample']} flexible solves per sample, 1 thread")
+    print(f"{'path':<28}{'us/sample':>12}{'x real time':>14}")
+    print(f"{'fast (compiled whole step)':<28}{res['ukf_us_per_sample']:12.1f}{res['realtime_factor']:14.2f}")
+    print(f"{'filterpy reference':<28}{res['filterpy_us_per_sample']:12.1f}{res['filterpy_realtime_factor']:14.2f}")
+    print(f"speedup {res['speedup']:.1f}x; peak RSS {res['peak_rss_mb']:.0f} MB; "
+          "1 h replay peak RSS: not measured")
+    return 0

@@ -1,0 +1,129 @@
+"""``flexbearing replay`` and ``flexbearing bench`` on the shipped sample logs: outputs, JSON contract, errors.
+
+Accuracy figures are not asserted here (they are measured and reported in docs/estimation.md); these tests
+check what must hold for any log: the JSON keys, that the estimator never needs the truth (same estimates
+with the truth topics removed), the CSV columns and units, that the masked gauges of ``faults`` are reported
+and the filter does not diverge (NIS bounded), and clear errors for bad input.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flexbearing.replay.cli import main
+
+REC = Path(__file__).resolve().parents[2] / "recordings"
+KEYS = {"estimator", "shapes", "n_samples", "burn_in_s", "wall_s", "realtime_factor", "accuracy", "anees", "anis"}
+
+
+@pytest.fixture(scope="module")
+def replayed(tmp_path_factory, fe_cache):
+    out = tmp_path_factory.mktemp("replay")
+    est, csv_path = out / "est.mcap", out / "est.csv"
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["replay", str(REC / "rig-case-1.mcap"), "--out", str(est), "--csv", str(csv_path),
+                     "--json"]) == 0
+    return json.loads(buf.getvalue()), est, csv_path
+
+
+def test_json_contract(replayed):
+    res, _, _ = replayed
+    assert KEYS <= set(res)
+    assert res["estimator"] == "ukf" and res["shapes"] == 6 and res["n_samples"] == 4000
+    for name in ("Fx", "Fy", "Fz", "Mx", "My"):
+        a = res["accuracy"][name]
+        assert {"rmse", "nrmse", "bias", "max_abs", "coverage_2sigma"} <= set(a)
+        assert a["rmse"] >= abs(a["bias"]) and a["max_abs"] >= a["rmse"]
+        assert 0.0 <= a["coverage_2sigma"] <= 1.0
+    # burn-in: one cage revolution at 1000 rpm and the nominal cage ratio 0.4227
+    assert res["burn_in_s"] == pytest.approx(60 / 1000 / 0.42265, rel=1e-3)
+    assert res["anis"] is not None and np.isfinite(res["anis"])
+
+
+def test_estimates_files(replayed):
+    from flexbearing.replay._estimates import read_estimates
+
+    res, est, csv_path = replayed
+    d = read_estimates(est)
+    assert d["loads"].shape == (4000, 5) and np.all(np.isfinite(d["loads"]))
+    assert d["metadata"]["estimator"] == "ukf"
+    with open(csv_path) as f:
+        header = next(csv.reader(f))
+    assert header[:12] == ["t_s", "Fx", "Fy", "Fz", "Mx", "My", "sigma_Fx", "sigma_Fy", "sigma_Fz", "sigma_Mx",
+                           "sigma_My", "nis"]
+    a = np.genfromtxt(csv_path, delimiter=",", skip_header=1, usecols=range(12))
+    assert a.shape == (4000, 12)
+    assert a[0, 0] == 0.0 and a[1, 0] == pytest.approx(5e-4)  # seconds from the first strain sample
+    assert np.allclose(a[:, 1:6], d["loads"], rtol=1e-15, atol=0)
+
+
+def test_truth_is_never_read(replayed, tmp_path):
+    """A copy of the log without the truth topics gives the same estimates, and the accuracy recomputed from
+    --csv against `log export` equals the replay's own report."""
+    from flexbearing.replay._accuracy import accuracy_from_csv
+    from flexbearing.replay._log import StrainLogWriter, open_log
+
+    res, _, csv_path = replayed
+    bare = tmp_path / "bare.mcap"
+    with open_log(REC / "rig-case-1.mcap") as lg, StrainLogWriter(bare, lg.metadata,
+                                                                   time_origin_ns=lg.info().time_origin_ns) as w:
+        for tb in lg.iter_topic("/strain"):
+            w.write_strain(0.0, tb.data["strain"], sample_times_s=tb.t)
+        for tb in lg.iter_topic("/shaft"):
+            w.write_shaft(0.0, tb.data["angle_rad"], tb.data["speed_rad_s"], sample_times_s=tb.t)
+    csv2 = tmp_path / "bare.csv"
+    truth = tmp_path / "truth.csv"
+    assert main(["replay", str(bare), "--csv", str(csv2)]) == 0
+    assert main(["log", "export", str(REC / "rig-case-1.mcap"), "--topic", "/truth/loads", "--csv", str(truth)]) == 0
+    a1 = np.genfromtxt(csv_path, delimiter=",", skip_header=1, usecols=range(12))
+    a2 = np.genfromtxt(csv2, delimiter=",", skip_header=1, usecols=range(12))
+    # the rewritten log's sample times differ by one ulp (2e-16 s): estimates agree to round-off
+    assert np.abs(a1[:, 0] - a2[:, 0]).max() < 1e-15
+    assert np.abs(a1[:, 1:6] - a2[:, 1:6]).max() < 1e-9 * np.abs(a1[:, 1:6]).max()
+    acc = accuracy_from_csv(csv2, truth, res["burn_in_s"])
+    for name in ("Fx", "Fy", "Fz", "Mx", "My"):
+        assert acc[name]["rmse"] == pytest.approx(res["accuracy"][name]["rmse"], rel=1e-6)
+
+
+def test_faults_masked_gauges_reported(fe_cache, capsys):
+    assert main(["replay", str(REC / "faults.mcap"), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    masked = res["masked_gauges"]
+    assert masked, "the dying gauge and the NaN samples must be reported"
+    dead = max(masked.values(), key=lambda d: d["invalid_samples"])
+    assert dead["invalid_samples"] > 0.3 * res["n_samples"]  # dead from 60 % of the log
+    # no divergence: the average NIS per gauge stays within 5x its expectation
+    assert res["anis_per_dof"] < 5.0
+    assert all(np.isfinite(res["accuracy"][n]["rmse"]) for n in ("Fx", "Fy", "Fz", "Mx", "My"))
+
+
+def test_bad_input(tmp_path, capsys):
+    assert main(["replay", str(tmp_path / "missing.mcap")]) == 2
+    assert "missing.mcap" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ukf]\nq_dleta = 1\n")
+    assert main(["replay", str(REC / "rig-case-1.mcap"), "--config", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml" in err and "q_dleta" in err
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    assert main(["replay", str(junk)]) == 2
+    assert "junk.mcap" in capsys.readouterr().err
+
+
+def test_bench_json(fe_cache, capsys):
+    assert main(["bench", "--samples", "200", "--filterpy-samples", "5", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert {"shapes", "n_sigma", "threads", "ukf_us_per_sample", "filterpy_us_per_sample", "speedup",
+            "realtime_factor", "peak_rss_mb_1h"} <= set(res)
+    assert res["shapes"] == 6 and res["n_sigma"] == 2 * res["n_states"] + 1
+    assert res["speedup"] == pytest.approx(res["filterpy_us_per_sample"] / res["ukf_us_per_sample"])
