@@ -74,7 +74,7 @@ import numpy as np
 from flexbearing.model._kinematics import nominal_cage_ratio
 from flexbearing.model._measurement import StrainMeasurement
 
-from ._fast_h import FastStrainMeasurement, _displacement_terms, _flex_iterate, _geometry, _point_outputs
+from ._fast_h import FastStrainMeasurement, _geometry, _inverse_iterate, _point_outputs
 
 __all__ = ["BearingUKFConfig", "StateLayout", "BearingUKF", "BlockResult", "GATE_MODES"]
 
@@ -99,8 +99,8 @@ class BearingUKFConfig:
     beta: float = 2.0
     #: Merwe κ [-].
     kappa: float = 0.0
-    #: Random-walk density of δx, δy, δz [m²/s] and γx, γy [rad²/s].
-    q_delta: tuple[float, ...] = (1e-12, 1e-12, 1e-12, 1e-10, 1e-10)
+    #: Random-walk density of Fx, Fy, Fz [N²/s] and Mx, My [(N m)²/s].
+    q_loads: tuple[float, ...] = (1e6, 1e6, 1e6, 1e4, 1e4)
     #: Random-walk density of the cage phase [rad²/s].
     q_cage: float = 1e-6
     #: Random-walk density of the relative cage-speed deviation s [1/s].
@@ -109,8 +109,8 @@ class BearingUKFConfig:
     q_bias: float = 1.5e-13
     #: Random-walk density of the gauge gain errors [1/s].
     q_gain: float = 0.0
-    #: Initial 1σ of δx, δy, δz [m] and γx, γy [rad].
-    sigma0_delta: tuple[float, ...] = (1.5e-6, 1.5e-6, 1.5e-6, 1.5e-5, 1.5e-5)
+    #: Initial 1σ of Fx, Fy, Fz [N] and Mx, My [N m] (around the acquisition's estimate).
+    sigma0_loads: tuple[float, ...] = (500.0, 500.0, 500.0, 50.0, 50.0)
     #: Initial 1σ of the relative cage-speed deviation [-].
     sigma0_ratio: float = 0.01
     #: Initial 1σ of the gauge offsets [m/m] (uniform ±10 µε has σ = 5.8 µε).
@@ -156,10 +156,10 @@ class BearingUKFConfig:
     eig_floor: float = 1e-12
 
     def __post_init__(self):
-        for name in ("q_delta", "sigma0_delta"):
+        for name in ("q_loads", "sigma0_loads"):
             v = tuple(float(a) for a in getattr(self, name))
             if len(v) != 5:
-                raise ValueError(f"ukf.{name}: expected 5 values (dx, dy, dz, gx, gy), got {len(v)}")
+                raise ValueError(f"ukf.{name}: expected 5 values (Fx, Fy, Fz, Mx, My), got {len(v)}")
             object.__setattr__(self, name, v)
         if self.shapes < 0:
             raise ValueError(f"ukf.shapes must be >= 0, got {self.shapes}")
@@ -216,7 +216,7 @@ class StateLayout:
 
     def __post_init__(self):
         R, G = self.n_rows, self.n_gauges
-        names = [f"cage_{r}" for r in range(R)] + ["dx", "dy", "dz", "gx", "gy"]
+        names = [f"cage_{r}" for r in range(R)] + ["Fx", "Fy", "Fz", "Mx", "My"]
         if self.bias:
             names += [f"bias_{g}" for g in range(G)]
         if self.gain:
@@ -233,7 +233,8 @@ class StateLayout:
         return slice(0, self.n_rows)
 
     @property
-    def delta(self) -> slice:
+    def loads(self) -> slice:
+        """The bearing loads Fx, Fy, Fz [N], Mx, My [N m]."""
         return slice(self.n_rows, self.n_rows + 5)
 
     @property
@@ -252,7 +253,7 @@ class StateLayout:
 
     @property
     def n_nonlinear(self) -> int:
-        """Leading states that enter the bearing model nonlinearly (cage phases and δ_D)."""
+        """Leading states that enter the bearing model nonlinearly (cage phases and loads)."""
         return self.n_rows + 5
 
 
@@ -261,6 +262,8 @@ class Acquisition(NamedTuple):
 
     #: Cage phase of each row at the step before the window's first sample (R,) [rad].
     cage: np.ndarray
+    #: Bearing loads of the fitted displacement (5,) [N, N m].
+    loads: np.ndarray
     #: Displacement δ_D fitted over the window (5,) [m, rad].
     delta: np.ndarray
     #: Gauge offsets fitted over the window (G,) [m/m] (None without offset states).
@@ -281,7 +284,9 @@ class BlockResult(NamedTuple):
     x: np.ndarray
     #: Posterior 1σ of every state (K, n).
     sigma: np.ndarray
-    #: Posterior covariance of δ_D (K, 5, 5).
+    #: Displacement δ_D (K, 5) [m, rad] and its covariance (K, 5, 5) (the loads' displacement at the prior
+    #: sigma points, conditioned on the innovation).
+    delta: np.ndarray
     P_delta: np.ndarray
     #: Bearing loads (K, 5) [N, N m] and their covariance (K, 5, 5).
     loads: np.ndarray
@@ -349,7 +354,7 @@ def _wrap(a, T):
 @nb.njit(cache=True, fastmath=False)
 def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gate_mode, thr1, thrm, tol,
                max_iter, chord_max, eig_floor, consts, row, coef, M, m0, K, scoef, use_tab, tab,
-               o_x, o_sig, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn, counters):
+               o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn, counters):
     """Run the UKF over K samples in place (x, P, cw updated). See the module docstring."""
     R = lay[0]
     G = lay[1]
@@ -376,11 +381,14 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
     dq = np.zeros(N)
     c = np.zeros(n_sh)
     c_mean = np.zeros(n_sh)
-    rhs = np.zeros(n_sh)
-    J = np.zeros((n_sh, n_sh))
-    J0 = np.zeros((n_sh, n_sh))
-    perm = np.zeros(n_sh, dtype=np.int64)
-    perm0 = np.zeros(n_sh, dtype=np.int64)
+    nu_ = 5 + n_sh
+    J = np.zeros((nu_, nu_))
+    J0 = np.zeros((nu_, nu_))
+    perm = np.zeros(nu_, dtype=np.int64)
+    perm0 = np.zeros(nu_, dtype=np.int64)
+    rhs = np.zeros(nu_)
+    dw = np.zeros(5)
+    d_mean = np.zeros(5)
     L = np.zeros((n, n))
     cP = np.zeros((n, n))
     n_sig = 2 * n + 1
@@ -496,38 +504,47 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
                         for r in range(R):
                             cage_last[r] = cage_r[r]
                         first = False
-                    _displacement_terms(d, Cs, Sn, consts, dr0, dz0)
                     if i == -1:
+                        for j in range(5):
+                            dw[j] = cw[j]
                         for j in range(n_sh):
-                            c[j] = cw[j]
-                        it, ok = _flex_iterate(c, max_iter, tol, False, Phi, T, dr0, dz0, consts, J, perm, rhs,
-                                               nr, dq)
+                            c[j] = cw[5 + j]
+                        it, ok = _inverse_iterate(dw, c, d, max_iter, tol, False, Phi, T, Cs, Sn, consts, J, perm,
+                                                  rhs, dr0, dz0)
                         if not ok:
                             n_unc += 1
+                        for j in range(5):
+                            d_mean[j] = dw[j]
+                            cw[j] = dw[j]
                         for j in range(n_sh):
                             c_mean[j] = c[j]
-                            cw[j] = c[j]
+                            cw[5 + j] = c[j]
+                        for j in range(nu_):
                             perm0[j] = perm[j]
-                            for l in range(n_sh):
+                            for l in range(nu_):
                                 J0[j, l] = J[j, l]
                     else:
+                        for j in range(5):
+                            dw[j] = d_mean[j]
                         for j in range(n_sh):
                             c[j] = c_mean[j]
-                        it, ok = _flex_iterate(c, chord_max, tol, True, Phi, T, dr0, dz0, consts, J0, perm0,
-                                               rhs, nr, dq)
+                        it, ok = _inverse_iterate(dw, c, d, chord_max, tol, True, Phi, T, Cs, Sn, consts, J0, perm0,
+                                                  rhs, dr0, dz0)
                         if not ok:
                             n_chord_fb += 1
+                            for j in range(5):
+                                dw[j] = d_mean[j]
                             for j in range(n_sh):
                                 c[j] = c_mean[j]
-                            it, ok = _flex_iterate(c, max_iter, tol, False, Phi, T, dr0, dz0, consts, J, perm,
-                                                   rhs, nr, dq)
+                            it, ok = _inverse_iterate(dw, c, d, max_iter, tol, False, Phi, T, Cs, Sn, consts, J,
+                                                      perm, rhs, dr0, dz0)
                             if not ok:
                                 n_unc += 1
                     _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, Fp)
                     for g in range(G):
                         H0[slot, g] = eps[g]
                     for j in range(5):
-                        FL[slot, j] = Fp[j]
+                        FL[slot, j] = dw[j]  # the displacement of this sigma point's loads
                     if i >= 0:
                         slot_of[1 + i + sgn_i * n] = slot
         # ---------------- candidates
@@ -711,10 +728,11 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
             o_x[k, j] = x[j]
             o_sig[k, j] = math.sqrt(max(P[j, j], 0.0))
         for j in range(5):
-            o_F[k, j] = Fbar[j]
+            o_F[k, j] = x[i_d + j]
+            o_D[k, j] = Fbar[j]
             for l in range(5):
-                o_Pd[k, j, l] = P[i_d + j, i_d + l]
-                o_PF[k, j, l] = PFF[j, l]
+                o_PF[k, j, l] = P[i_d + j, i_d + l]
+                o_Pd[k, j, l] = PFF[j, l]
     counters[0] += n_fb
     counters[1] += n_unc
     counters[2] += n_chord_fb
@@ -743,6 +761,37 @@ def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> np.ndarray
     if not c > 0:
         raise ValueError(f"n + lambda = {c} must be > 0 (alpha={alpha}, kappa={kappa})")
     return np.array([lam / c, lam / c + 1.0 - alpha**2 + beta, 0.5 / c, c])
+
+
+@nb.njit(cache=True, fastmath=False)
+def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoef, use_tab, tab):
+    """One evaluation of the flexible inverse and the strains; ``cw`` (δ_D, c) updated in place."""
+    N = consts.shape[1]
+    n_sh = 2 * M + (1 if m0 else 0)
+    G = scoef.shape[2]
+    Phi = np.zeros((N, n_sh))
+    T = np.zeros((N, n_sh))
+    Cs = np.zeros(N)
+    Sn = np.zeros(N)
+    Gi = np.zeros((N, G))
+    four = np.zeros(2 * K + 1)
+    phi_tmp = np.zeros(n_sh + 1)
+    dr0 = np.zeros(N)
+    dz0 = np.zeros(N)
+    nu_ = 5 + n_sh
+    J = np.zeros((nu_, nu_))
+    perm = np.zeros(nu_, dtype=np.int64)
+    rhs = np.zeros(nu_)
+    _geometry(cage_r, consts[0], row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
+    d = cw[:5].copy()
+    c = cw[5:].copy()
+    _inverse_iterate(d, c, F, max_iter, tol, False, Phi, T, Cs, Sn, consts, J, perm, rhs, dr0, dz0)
+    eps = np.zeros(G)
+    Fp = np.zeros(5)
+    _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, Fp)
+    cw[:5] = d
+    cw[5:] = c
+    return eps, d
 
 
 class BearingUKF:
@@ -774,7 +823,7 @@ class BearingUKF:
         n = lay.n
         q = np.zeros(n)
         q[lay.cage] = config.q_cage
-        q[lay.delta] = config.q_delta
+        q[lay.loads] = config.q_loads
         if lay.bias:
             q[lay.i_bias:lay.i_bias + self.n_gauges] = config.q_bias
         if lay.gain:
@@ -791,34 +840,37 @@ class BearingUKF:
         self.weights = merwe_weights(n, config.alpha, config.beta, config.kappa)
         self.thr1 = float(chi2.ppf(config.gate_probability, 1))
         self.thrm = np.r_[np.inf, chi2.ppf(config.gate_probability, np.arange(1, self.n_gauges + 1))]
-        self._lay = np.array([self.n_rows, self.n_gauges, lay.delta.start, lay.i_bias, lay.i_gain,
+        self._lay = np.array([self.n_rows, self.n_gauges, lay.loads.start, lay.i_bias, lay.i_gain,
                               lay.ratio.start, lay.n_nonlinear, int(config.gauge_errors == "consider")],
                              dtype=np.int64)
         self.counters = np.zeros(3, dtype=np.int64)
 
     # -- state ------------------------------------------------------------------------------------
-    def initial(self, cage, delta=None, bias=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Initial (x, P, warm-start modal coordinates) for cage phases ``cage`` (R,) [rad].
+    def initial(self, cage, loads=None, bias=None, delta=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Initial (x, P, warm start) for cage phases ``cage`` (R,) [rad] and ``loads`` (5,) [N, N m].
 
-        The cage phases get a 1σ of a quarter of the acquisition grid step; δ_D starts at ``delta``
-        (default 0, the preloaded unloaded bearing) with ``sigma0_delta``.
+        The cage phases get a 1σ of a quarter of the acquisition grid step, the loads ``sigma0_loads``.
+        The warm start (δ_D, modal coordinates) of the flexible inverse starts at ``delta`` (default 0).
         """
         cfg, lay = self.config, self.layout
         x = np.zeros(lay.n)
         x[lay.cage] = (np.asarray(cage, float) + 0.5 * self.period) % self.period - 0.5 * self.period
-        if delta is not None:
-            x[lay.delta] = delta
+        if loads is not None:
+            x[lay.loads] = loads
         if bias is not None and lay.bias:
             x[lay.i_bias:lay.i_bias + self.n_gauges] = bias
         s = np.zeros(lay.n)
         s[lay.cage] = self.period / cfg.n_phase / 4.0
-        s[lay.delta] = cfg.sigma0_delta
+        s[lay.loads] = cfg.sigma0_loads
         if lay.bias:
             s[lay.i_bias:lay.i_bias + self.n_gauges] = cfg.sigma0_bias
         if lay.gain:
             s[lay.i_gain:lay.i_gain + self.n_gauges] = cfg.sigma0_gain
         s[lay.ratio] = cfg.sigma0_ratio
-        return x, np.diag(s**2), np.zeros(self.fast.n_coords)
+        cw = np.zeros(5 + self.fast.n_coords)
+        if delta is not None:
+            cw[:5] = delta
+        return x, np.diag(s**2), cw
 
     def hypotheses(self) -> np.ndarray:
         """Cage-phase hypotheses of the acquisition, (n_phase^R, R) [rad]."""
@@ -844,6 +896,7 @@ class BearingUKF:
         n = self.layout.n
         o_x = np.empty((Kk, n))
         o_sig = np.empty((Kk, n))
+        o_D = np.empty((Kk, 5))
         o_Pd = np.empty((Kk, 5, 5))
         o_F = np.empty((Kk, 5))
         o_PF = np.empty((Kk, 5, 5))
@@ -858,10 +911,10 @@ class BearingUKF:
         gm = GATE_MODES.index(cfg.gate if gate is None else gate)
         _ukf_block(x, P, cw, z, valid, speed, dt, self.q, self.rdiag, self.rho, self.period, self._lay,
                    self.weights, gm, self.thr1, self.thrm, cfg.tol, cfg.max_iter, cfg.chord_max, cfg.eig_floor,
-                   *self.fast.model_arrays, o_x, o_sig, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used,
+                   *self.fast.model_arrays, o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used,
                    o_rej, o_inn, cnt)
         self.counters += cnt
-        return BlockResult(o_x, o_sig, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
+        return BlockResult(o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
                            int(cnt[0]), int(cnt[1]), int(cnt[2]))
 
     def _window_residual(self, delta, theta0, adv, z, valid, bias=None):
@@ -942,28 +995,32 @@ class BearingUKF:
         q, cref = self._gn(np.r_[hyps[b], p[b]][None], R, None, adv, z, valid, n_gn)
         q = q[0]
         theta = (q[:R] + 0.5 * self.period) % self.period - 0.5 * self.period
-        return Acquisition(theta, q[R:R + 5], q[R + 5:] if nb else None, float(cref[0]), cost, hyps,
+        delta = q[R:R + 5]
+        # the loads of that displacement at the first sample's ball positions (eq. 12)
+        _, _, _, F = self.fast.h_full(delta[None, :], (theta + adv[0])[None, :], tol=self.config.tol,
+                                      max_iter=self.config.max_iter)
+        return Acquisition(theta, F[0], delta, q[R + 5:] if nb else None, float(cref[0]), cost, hyps,
                            int(valid.sum()))
 
     # -- single-point model (the filterpy reference's hx) -----------------------------------------
-    def hx_point(self, x, cw) -> np.ndarray:
-        """Gauge strains (G,) of one state ``x`` (n,), flexible solve to ``config.tol`` from ``cw``."""
+    def solve_point(self, x, cw):
+        """Strains (G,) without gauge errors, displacement (5,) and the new warm start of one state ``x``
+        (flexible inverse to ``config.tol`` from the warm start ``cw`` (5 + n_c,))."""
         lay = self.layout
-        eps, _, _, _ = self.fast.h_full(x[lay.delta][None, :], x[lay.cage][None, :], cw,
-                                        tol=self.config.tol, max_iter=self.config.max_iter)
-        eps = eps[0]
+        cw = np.array(cw, dtype=float)
+        eps, d = _point_model(np.ascontiguousarray(x[lay.cage]), np.ascontiguousarray(x[lay.loads]), cw,
+                              self.config.tol, self.config.max_iter, *self.fast.model_arrays)
+        return eps, d, cw
+
+    def hx_point(self, x, cw) -> np.ndarray:
+        """Gauge strains (G,) of one state ``x`` (n,), the flexible inverse solved to ``config.tol``."""
+        lay = self.layout
+        eps, _, _ = self.solve_point(x, cw)
         if lay.gain:
             eps = eps * (1.0 + x[lay.i_gain:lay.i_gain + self.n_gauges])
         if lay.bias:
             eps = eps + x[lay.i_bias:lay.i_bias + self.n_gauges]
         return eps
-
-    def loads_point(self, x, cw):
-        """Bearing loads (5,) [N, N m] and modal coordinates of one state (flexible solve to tol)."""
-        lay = self.layout
-        _, c, _, F = self.fast.h_full(x[lay.delta][None, :], x[lay.cage][None, :], cw, tol=self.config.tol,
-                                      max_iter=self.config.max_iter)
-        return F[0], c[0]
 
     def fx_point(self, x, dt, speed):
         """The process model of one state (the filterpy reference's fx)."""
@@ -1016,7 +1073,7 @@ def run_filterpy_reference(ukf: BearingUKF, x0, P0, cw0, z, valid, speed, dt):
     for k in range(K):
         f.Q = np.diag(ukf.q * dt[k])
         f.predict(dt=dt[k], fx=lambda s, dt_, w=speed[k]: ukf.fx_point(s, dt_, w))
-        _, cw = ukf.loads_point(f.x, cw)  # warm start of hx at this step: the solution at the prior mean
+        _, _, cw = ukf.solve_point(f.x, cw)  # warm start of hx at this step: the solution at the prior mean
         use = np.flatnonzero(valid[k] & np.isfinite(z[k]))
         if use.size == 0:
             f.update(None)

@@ -237,6 +237,131 @@ def _flex_iterate(c, max_iter, tol, chord, Phi, T, dr0, dz0, consts, J, perm, rh
 
 
 @nb.njit(cache=True, fastmath=False)
+def _inverse_iterate(d, c, Ft, max_iter, tol, chord, Phi, T, Cs, Sn, consts, Jm, perm, rhs, dr0, dz0):
+    """Solve the coupled flexible inverse for (δ_D, c) in place: loads F(δ_D, c) = ``Ft`` (eq. 12) and
+    G(δ_D, c) = c − Σ_n Θ_n q_n = 0 (eqs. 13–19), the ball positions given (Cs, Sn, Φ, Θ).
+
+    Unknowns u = (δ_D (5), c (n_sh)); Newton (``chord=False``: the Jacobian
+    [[∂F/∂δ, ∂F/∂c], [∂G/∂δ, ∂G/∂c]] rebuilt and LU-factored into (Jm, perm) every step) or chord steps with
+    the factored matrix in (Jm, perm). Per ball, with the contact stiffness K2 = Q' n nᵀ + (Q/s)(I − n nᵀ)
+    of (f_r, f_z) = Q n in (d_r, d_z): ∂F/∂δ = Σ Jᵀ K2 J, ∂F/∂c = −Σ Jᵀ K2 e_r φᵀ, ∂G/∂δ = −Σ Θ wᵀ K2 J,
+    ∂G/∂c = I + Σ Θ (wᵀ K2 e_r) φᵀ. Stops when Σ_n |Q'_n Δs_n| ≤ ``tol`` [N]. Leaves ``dr0, dz0`` at the
+    final δ_D. Returns (steps, converged).
+    """
+    Ri, zi, A, Kn, wr, wz = consts[1], consts[2], consts[5], consts[6], consts[7], consts[8]
+    N = A.shape[0]
+    n_sh = c.shape[0]
+    nu = 5 + n_sh
+    it = 0
+    dsum = math.inf
+    jr = np.empty(5)
+    jz = np.empty(5)
+    for _ in range(max_iter):
+        _displacement_terms(d, Cs, Sn, consts, dr0, dz0)
+        for i in range(5):
+            rhs[i] = -Ft[i]
+        for i in range(n_sh):
+            rhs[5 + i] = c[i]
+        if not chord:
+            for i in range(nu):
+                for j in range(nu):
+                    Jm[i, j] = 0.0
+            for i in range(n_sh):
+                Jm[5 + i, 5 + i] = 1.0
+        for n in range(N):
+            ur = 0.0
+            for i in range(n_sh):
+                ur += Phi[n, i] * c[i]
+            d_r = dr0[n] - ur
+            d_z = dz0[n]
+            sd = math.hypot(d_r, d_z)
+            dn = sd - A[n]
+            if dn <= 0.0:
+                continue
+            root = math.sqrt(dn)
+            q_n = Kn[n] * dn * root
+            n_r = d_r / sd
+            n_z = d_z / sd
+            fr = q_n * n_r
+            fz = q_n * n_z
+            cs = Cs[n]
+            sn = Sn[n]
+            z = zi[n]
+            R = Ri[n]
+            jr[0] = cs
+            jr[1] = sn
+            jr[2] = 0.0
+            jr[3] = -z * sn
+            jr[4] = z * cs
+            jz[0] = 0.0
+            jz[1] = 0.0
+            jz[2] = 1.0
+            jz[3] = R * sn
+            jz[4] = -R * cs
+            for i in range(5):
+                rhs[i] += jr[i] * fr + jz[i] * fz
+            qq = wr[n] * fr + wz[n] * fz
+            for i in range(n_sh):
+                rhs[5 + i] -= T[n, i] * qq
+            if not chord:
+                dQ = 1.5 * Kn[n] * root
+                q_s = q_n / sd
+                krr = dQ * n_r * n_r + q_s * n_z * n_z
+                kzz = dQ * n_z * n_z + q_s * n_r * n_r
+                krz = (dQ - q_s) * n_r * n_z
+                for j in range(5):
+                    ar = krr * jr[j] + krz * jz[j]  # (K2 J)_r
+                    az = krz * jr[j] + kzz * jz[j]  # (K2 J)_z
+                    for i in range(5):
+                        Jm[i, j] += jr[i] * ar + jz[i] * az
+                    wa = wr[n] * ar + wz[n] * az
+                    for i in range(n_sh):
+                        Jm[5 + i, j] -= T[n, i] * wa
+                wcr = wr[n] * krr + wz[n] * krz  # wᵀ K2 e_r
+                for i in range(5):
+                    gi = -(jr[i] * krr + jz[i] * krz)
+                    for j in range(n_sh):
+                        Jm[i, 5 + j] += gi * Phi[n, j]
+                for i in range(n_sh):
+                    ti = T[n, i] * wcr
+                    for j in range(n_sh):
+                        Jm[5 + i, 5 + j] += ti * Phi[n, j]
+        if not chord:
+            _lu_factor(Jm, perm, nu)
+        _lu_solve(Jm, perm, rhs, nu)
+        # convergence: Σ |Q'_n Δs_n| of this step
+        dsum = 0.0
+        for n in range(N):
+            ur = 0.0
+            for i in range(n_sh):
+                ur += Phi[n, i] * c[i]
+            d_r = dr0[n] - ur
+            d_z = dz0[n]
+            sd = math.hypot(d_r, d_z)
+            dn = sd - A[n]
+            if dn <= 0.0:
+                continue
+            cs = Cs[n]
+            sn = Sn[n]
+            z = zi[n]
+            R = Ri[n]
+            ddr = cs * rhs[0] + sn * rhs[1] - z * sn * rhs[3] + z * cs * rhs[4]
+            for i in range(n_sh):
+                ddr -= Phi[n, i] * rhs[5 + i]
+            ddz = rhs[2] + R * sn * rhs[3] - R * cs * rhs[4]
+            dsum += abs(1.5 * Kn[n] * math.sqrt(dn) * (d_r * ddr + d_z * ddz) / sd)
+        for i in range(5):
+            d[i] -= rhs[i]
+        for i in range(n_sh):
+            c[i] -= rhs[5 + i]
+        it += 1
+        if dsum <= tol:
+            break
+    _displacement_terms(d, Cs, Sn, consts, dr0, dz0)
+    return it, dsum <= tol
+
+
+@nb.njit(cache=True, fastmath=False)
 def _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, F):
     """Element loads at the deformed race (eqs. 9–11) → gauge strains ``eps`` (n_g,) = Σ_n G_g(ψ_n) Q_n and
     bearing loads ``F`` (5,) = Σ_n Q_n (n_r,n J_r,n + n_z,n J_z,n) (eq. 12), both overwritten."""

@@ -57,7 +57,7 @@ def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
     dt = np.full(z.shape[0], 1.0 / fs)
     nA = int(round(ukf.config.acquire_s * fs))
     a = ukf.acquire(z[:nA], v[:nA], w[:nA], dt[:nA])
-    x0, P0, cw0 = ukf.initial(a.cage, a.delta, a.bias)
+    x0, P0, cw0 = ukf.initial(a.cage, a.loads, a.bias, a.delta)
     ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:5], v[:5], w[:5], dt[:5])  # JIT warm-up
     n_fast = min(n_fast, z.shape[0])
     best = math.inf

@@ -264,7 +264,7 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
                 ts = np.concatenate([b.t for b, _ in pending])[:n_acq_win]
                 dts = np.r_[period if t_prev is None else ts[0] - t_prev, np.diff(ts)]
                 a = ukf.acquire(zs, vs, ws, dts)
-                x, P, cw = ukf.initial(a.cage, a.delta, a.bias)
+                x, P, cw = ukf.initial(a.cage, a.loads, a.bias, a.delta)
                 n_acq += 1
                 if burn_end is None:
                     rev = 2 * math.pi / (float(np.mean(ukf.rho)) * max(abs(float(ws.mean())), 1e-6))
@@ -287,7 +287,8 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
                 nis_dof += int(r.nis_dof[okn].sum())
                 n_nis += int(okn.sum())
                 chunk = EstimateChunk(
-                    t=b.t, loads=r.loads, sigma_loads=sd, delta=r.x[:, lay.delta], sigma_delta=r.sigma[:, lay.delta],
+                    t=b.t, loads=r.loads, sigma_loads=sd, delta=r.delta,
+                    sigma_delta=np.sqrt(np.maximum(np.einsum("kii->ki", r.P_delta), 0.0)),
                     cage=r.x[:, lay.cage], cage_rate=ukf.rho[None, :] * sp[:, None] * (1 + r.x[:, lay.ratio]),
                     nis=r.nis, nis_dof=r.nis_dof, gated=r.gated, used=r.used, invalid=invalid,
                     rejected=r.rejected,
@@ -303,7 +304,7 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
                     if truth_d is not None:
                         td = truth_d.at(b.t)
                         if keep.any():
-                            acc.add_nees(r.x[keep][:, lay.delta] - td[keep], r.P_delta[keep])
+                            acc.add_nees(r.delta[keep] - td[keep], r.P_delta[keep])
                 # lost-filter detector: consecutive gated samples
                 g = r.gated
                 if g.all():

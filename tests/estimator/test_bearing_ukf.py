@@ -26,10 +26,10 @@ def meas(ring_fe):
 
 
 def _data(ukf, K, seed, masked=True):
-    """Strain of a slowly moving truth (with offsets) plus 1 µε noise; some gauges masked."""
+    """Strain of slowly varying loads (with gauge offsets) plus 1 µε noise; some gauges masked."""
     rng = np.random.default_rng(seed)
     lay = ukf.layout
-    x, _, cw = ukf.initial([0.03, -0.05], [8e-6, -1e-6, 1e-6, 1e-5, -3e-5])
+    x, _, cw = ukf.initial([0.03, -0.05], [4900.0, -700.0, 300.0, -100.0, -900.0])
     speed, dt = 104.7, 5e-4
     z = np.empty((K, ukf.n_gauges))
     xt = x.copy()
@@ -37,7 +37,7 @@ def _data(ukf, K, seed, masked=True):
         xt[lay.i_bias:lay.i_bias + ukf.n_gauges] = rng.normal(0, 3e-6, ukf.n_gauges)
     for k in range(K):
         xt = ukf.fx_point(xt, dt, speed)
-        xt[lay.delta] += rng.normal(0, 2e-9, 5)
+        xt[lay.loads] += rng.normal(0, 1.0, 5) * [1, 1, 1, 0.1, 0.1]
         z[k] = ukf.hx_point(xt, cw) + rng.normal(0, 1e-6, ukf.n_gauges)
     valid = np.ones(z.shape, bool)
     if masked:
@@ -51,7 +51,7 @@ def test_fast_path_equals_filterpy(meas):
     cfg = BearingUKFConfig(gate="off", tol=1e-9, gauge_errors="estimate")
     ukf = BearingUKF(meas, cfg, theta="series")
     x0, z, valid, speed, dt = _data(ukf, 40, 1)
-    _, P0, cw0 = ukf.initial(x0[:2], x0[ukf.layout.delta])
+    _, P0, cw0 = ukf.initial(x0[:2], x0[ukf.layout.loads])
     P0 = P0 * 0.05
     r = ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z, valid, speed, dt)
     xs, Ps, nis = run_filterpy_reference(ukf, x0, P0, cw0, z, valid, speed, dt)
@@ -71,7 +71,7 @@ def test_kernel_equals_numpy_ukf(meas):
 
     ukf = BearingUKF(meas, BearingUKFConfig(gate="off", tol=1e-10), theta="series")
     x0, z, valid, speed, dt = _data(ukf, 25, 2)
-    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.delta])
+    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.loads])
     P0 = P0 * 0.05
     st = UKFSettings(angle_indices=(0, 1), angle_periods=tuple(ukf.period), process_noise="density")
     fx = lambda s, dt_, p: np.array([ukf.fx_point(v, dt_, p) for v in s])  # noqa: E731
@@ -83,23 +83,26 @@ def test_kernel_equals_numpy_ukf(meas):
     assert (np.abs(r.x - ref.x) / scale).max() < 1e-7
 
 
-def test_loads_against_posterior_push(meas):
-    """The augmented-state loads agree with the bearing model at the posterior mean within their 1σ/10."""
+def test_displacement_against_posterior_push(meas):
+    """The displacement conditioned like an augmented state agrees with the bearing model's inverse at the
+    posterior mean within a tenth of its 1σ, and the loads are the load states."""
     ukf = BearingUKF(meas, BearingUKFConfig(), theta="series")
     x0, z, valid, speed, dt = _data(ukf, 60, 3, masked=False)
-    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.delta])
+    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.loads])
     x, P = x0.copy(), P0 * 0.05
     r = ukf.run_block(x, P, cw, z, valid, speed, dt)
-    F_mean, _ = ukf.loads_point(r.x[-1], cw)
-    sd = np.sqrt(np.diag(r.P_loads[-1]))
-    assert np.all(np.abs(r.loads[-1] - F_mean) < 0.1 * sd + 1.0)
+    _, d_mean, _ = ukf.solve_point(r.x[-1], cw)
+    sd = np.sqrt(np.diag(r.P_delta[-1]))
+    assert np.all(np.abs(r.delta[-1] - d_mean) < 0.1 * sd)
+    assert np.array_equal(r.loads, r.x[:, ukf.layout.loads])
+    assert np.allclose(r.P_loads[-1], P[ukf.layout.loads, ukf.layout.loads])
 
 
 def test_per_gauge_gate_drops_a_spike(meas):
     ukf = BearingUKF(meas, BearingUKFConfig(gate="per_gauge"), theta="series")
     x0, z, valid, speed, dt = _data(ukf, 30, 4, masked=False)
     z[25, 3] += 200e-6  # a 200 µε spike on gauge 3
-    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.delta])
+    _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.loads])
     r = ukf.run_block(x0.copy(), P0 * 0.05, cw, z, valid, speed, dt)
     assert r.rejected[25, 3] and r.rejected.sum() == 1
     assert r.nis_dof[25] == 7 and not r.used[25, 3] and r.used[25].sum() == 7
@@ -112,15 +115,15 @@ def test_acquisition_finds_the_cage_phases(meas):
     T = ukf.period
     err = (a.cage - x0[:2] + T / 2) % T - T / 2
     assert np.all(np.abs(err) < 0.03 * T), err  # 0.7°; the UKF starts with σ = T/24
-    # offsets of 3 µε (drawn) are confounded with δ over one window: within the UKF's initial 1σ (1.5 µm)
-    assert np.allclose(a.delta[:3], x0[2:5], atol=2e-6)
+    # offsets of 3 µε (drawn) are confounded with the loads over one window: within the UKF's initial 1σ
+    assert np.all(np.abs(a.loads - x0[ukf.layout.loads]) < [500, 500, 500, 50, 50])
 
 
 def test_config_errors():
     with pytest.raises(ValueError, match="unknown key"):
-        BearingUKFConfig.from_dict({"q_dleta": [1, 2, 3, 4, 5]})
-    with pytest.raises(ValueError, match="q_delta: expected 5"):
-        BearingUKFConfig(q_delta=(1.0, 2.0))
+        BearingUKFConfig.from_dict({"q_lodas": [1, 2, 3, 4, 5]})
+    with pytest.raises(ValueError, match="q_loads: expected 5"):
+        BearingUKFConfig(q_loads=(1.0, 2.0))
     with pytest.raises(ValueError, match="gate"):
         BearingUKFConfig(gate="sometimes")
     with pytest.raises(ValueError, match="cannot both be 0"):
