@@ -353,7 +353,7 @@ def _wrap(a, T):
 
 @nb.njit(cache=True, fastmath=False)
 def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gate_mode, thr1, thrm, tol,
-               max_iter, chord_max, eig_floor, consts, row, coef, M, m0, K, scoef, use_tab, tab,
+               max_iter, chord_max, eig_floor, consts, row, coef, M, m0, K, scoef, use_tab, tab, rz,
                o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn, counters):
     """Run the UKF over K samples in place (x, P, cw updated). See the module docstring."""
     R = lay[0]
@@ -372,7 +372,7 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
     T = np.zeros((N, n_sh))
     Cs = np.zeros(N)
     Sn = np.zeros(N)
-    Gi = np.zeros((N, G))
+    Gi = np.zeros((N, scoef.shape[2]))
     four = np.zeros(2 * K + 1)
     phi_tmp = np.zeros(n_sh + 1)
     dr0 = np.zeros(N)
@@ -764,16 +764,16 @@ def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> np.ndarray
 
 
 @nb.njit(cache=True, fastmath=False)
-def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoef, use_tab, tab):
+def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoef, use_tab, tab, rz):
     """One evaluation of the flexible inverse and the strains; ``cw`` (δ_D, c) updated in place."""
     N = consts.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
-    G = scoef.shape[2]
+    G = scoef.shape[2] // 2 if rz else scoef.shape[2]
     Phi = np.zeros((N, n_sh))
     T = np.zeros((N, n_sh))
     Cs = np.zeros(N)
     Sn = np.zeros(N)
-    Gi = np.zeros((N, G))
+    Gi = np.zeros((N, scoef.shape[2]))
     four = np.zeros(2 * K + 1)
     phi_tmp = np.zeros(n_sh + 1)
     dr0 = np.zeros(N)

@@ -363,8 +363,9 @@ def _inverse_iterate(d, c, Ft, max_iter, tol, chord, Phi, T, Cs, Sn, consts, Jm,
 
 @nb.njit(cache=True, fastmath=False)
 def _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, F):
-    """Element loads at the deformed race (eqs. 9–11) → gauge strains ``eps`` (n_g,) = Σ_n G_g(ψ_n) Q_n and
-    bearing loads ``F`` (5,) = Σ_n Q_n (n_r,n J_r,n + n_z,n J_z,n) (eq. 12), both overwritten."""
+    """Element loads at the deformed race (eqs. 9–11) → gauge strains ``eps`` (n_g,) = Σ_n G_g(ψ_n) Q_n (or,
+    when ``Gi`` has 2 n_g columns, radial then axial influence, Σ_n G_r,g Q_r,n + G_z,g Q_z,n) and bearing
+    loads ``F`` (5,) = Σ_n Q_n (n_r,n J_r,n + n_z,n J_z,n) (eq. 12), both overwritten."""
     Ri, zi, A, Kn = consts[1], consts[2], consts[5], consts[6]
     N = A.shape[0]
     n_sh = c.shape[0]
@@ -373,6 +374,7 @@ def _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, F):
         eps[g] = 0.0
     for k in range(5):
         F[k] = 0.0
+    rz = Gi.shape[1] == 2 * n_g
     for n in range(N):
         ur = 0.0
         for i in range(n_sh):
@@ -383,11 +385,15 @@ def _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, F):
         dn = sd - A[n]
         pos = dn if dn > 0.0 else 0.0
         q_n = Kn[n] * pos * math.sqrt(pos)
-        for g in range(n_g):
-            eps[g] += Gi[n, g] * q_n
         if q_n > 0.0:
             fr = q_n * d_r / sd
             fz = q_n * d_z / sd
+            if rz:  # direction-resolved: Σ G_r Q_r + G_z Q_z (Q_r = Q cos α, Q_z = Q sin α)
+                for g in range(n_g):
+                    eps[g] += Gi[n, g] * fr + Gi[n, n_g + g] * fz
+            else:
+                for g in range(n_g):
+                    eps[g] += Gi[n, g] * q_n
             cs = Cs[n]
             sn = Sn[n]
             F[0] += fr * cs
@@ -398,7 +404,7 @@ def _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, F):
 
 
 @nb.njit(cache=True, fastmath=False)
-def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef, use_tab, tab, shared_jac):
+def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef, use_tab, tab, rz, shared_jac):
     """Strains (n_sig, n_g), modal coordinates (n_sig, n_c), Newton steps (n_sig,) and loads (n_sig, 5).
 
     ``consts`` (9, N): ψ0, R_i, Z_i, R_o, Z_o, A, K_n and the drive weights w_r, w_z per ball;
@@ -411,7 +417,8 @@ def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef
     N = consts.shape[1]
     n_rows = cage.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
-    n_g = scoef.shape[2]
+    n_col = scoef.shape[2]
+    n_g = n_col // 2 if rz else n_col
     eps = np.zeros((n_sig, n_g))
     loads = np.zeros((n_sig, 5))
     c_out = np.zeros((n_sig, n_sh))
@@ -420,7 +427,7 @@ def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef
     T = np.zeros((N, n_sh))
     Cs = np.zeros(N)
     Sn = np.zeros(N)
-    Gi = np.zeros((N, n_g))
+    Gi = np.zeros((N, n_col))
     four = np.zeros(2 * K + 1)
     phi_tmp = np.zeros(n_sh + 1)
     dr0 = np.zeros(N)
@@ -493,7 +500,14 @@ class FastStrainMeasurement:
         n_rows = len(ring.rows)
         n_sh = ring.n_shapes
         self._coef = f(ring.coef[:, 0] if n_sh else np.zeros((n_rows, 0, 2 * ring.K + 1)))
-        self._scoef = f(sm._coef)
+        #: Direction-resolved strain (the strain model has G_rz): Σ G_r Q_r + G_z Q_z.
+        self.rz = sm.G_rz is not None
+        if self.rz:  # radial then axial influence as 2 n_g columns
+            Grz = np.asarray(sm.G_rz, float)
+            self._scoef = np.ascontiguousarray(np.concatenate(
+                [_catmull_rom_coef(Grz[:, :, 0, :]), _catmull_rom_coef(Grz[:, :, 1, :])], axis=2))
+        else:
+            self._scoef = f(sm._coef)
         self.theta = theta
         self._use_tab = theta == "table"
         self._zero_c0 = np.zeros((1, self.n_coords))
@@ -549,14 +563,13 @@ class FastStrainMeasurement:
             mi, tl = int(max_iter), float(tol)
         else:
             mi, tl = int(n_iter), 0.0
-        return _h_kernel(delta, cage, c0, mi, tl, self._consts, self._row, self._coef, self.M, self.m0, self.K,
-                         self._scoef, self._use_tab, self._tab, bool(shared_jacobian))
+        return _h_kernel(delta, cage, c0, mi, tl, *self.model_arrays, bool(shared_jacobian))
 
     @property
     def model_arrays(self) -> tuple:
-        """(consts, row, coef, M, m0, K, scoef, use_tab, tab): the model as the numba kernels take it."""
+        """(consts, row, coef, M, m0, K, scoef, use_tab, tab, rz): the model as the numba kernels take it."""
         return (self._consts, self._row, self._coef, self.M, self.m0, self.K, self._scoef, self._use_tab,
-                self._tab)
+                self._tab, self.rz)
 
     def theta_table_error(self, n_check: int = 20011) -> float:
         """Max |Θ_table − Θ_series| over a check grid, relative to max |Θ| (0 for the series)."""

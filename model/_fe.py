@@ -470,8 +470,8 @@ class FEStudy(NamedTuple):
     #: axial) on row r at race_azimuth[j]: u_race_rz[r, j, d, s, k, e] [m/N]
     #: (only with ``FESettings.direction_resolved``).
     u_race_rz: Optional[np.ndarray]
-    #: (n_rows, N_S, 2, n_gauges) or None: hoop strain per unit radial (d = 0)
-    #: and axial (d = 1) load [1/N] (only with ``direction_resolved``).
+    #: (n_rows, N_S, 2, n_gauges): hoop strain per unit radial (d = 0) and axial (d = 1) load [1/N]
+    #: (always computed: the adjoint solve makes it cheap).
     strain_rz: Optional[np.ndarray]
     #: Number of degrees of freedom.
     n_dofs: int
@@ -1113,10 +1113,11 @@ def run_fe_study(geometry: RingGeometry, raceways, gauges, settings: FESettings,
             for e_, resp in enumerate((resp_r[s_], resp_z[s_])):
                 v = (resp @ Uf).reshape(NR, 2, nrow, NR)      # (k, d, r, j)
                 u_race_rz[:, :, :, s_, :, e_] = np.transpose(v, (2, 3, 1, 0))
-        strain_rz = np.empty((nrow, psi_S.size, 2, gauges.shape[0]))
-        for r_, rw in enumerate(raceways):
-            for d_, dname in enumerate(("r", "z")):
-                strain_rz[r_, :, d_] = model.load_vectors(rw, psi_S, dname) @ W
+    # direction-resolved gauge strain: cheap through the adjoint W, so always computed
+    strain_rz = np.empty((nrow, psi_S.size, 2, gauges.shape[0]))
+    for r_, rw in enumerate(raceways):
+        for d_, dname in enumerate(("r", "z")):
+            strain_rz[r_, :, d_] = model.load_vectors(rw, psi_S, dname) @ W
     u_prof = (probe @ U).T.reshape(nrow, NR, psi_P.size)
     u_ref = u_prof[:, ::stride, :]
     strain = np.empty((nrow, psi_S.size, gauges.shape[0]))

@@ -2,6 +2,9 @@
 
     h(δ_D, θ_cage) = gain ⊙ Σ_n G(row_n, ψ_n(θ_cage)) Q_n(δ_D, θ_cage) + bias
 
+(or, with a direction-resolved strain model, Σ_n G_r Q_r,n + G_z Q_z,n: the strain follows the actual
+contact angle, which moves by several degrees under moments and axial load)
+
 with the element loads Q_n of the flexible bearing model (eqs. 1–19, M from the ring model; M = 0 rigid)
 and the tabulated FE strain influence G (``_strain``). One object serves the UKF (batched over sigma
 points), the MHE (as the NumPy oracle of its CasADi twin) and the observability analysis.
@@ -42,7 +45,20 @@ class StrainMeasurement:
           gain=None, bias=None) -> np.ndarray:
         """Gauge strains (..., n_gauges) [m/m]; batched over the leading axes of ``delta``/``cage_angle``."""
         fs = self.state(delta, cage_angle, modal0=modal0, max_iter=max_iter, tol=tol)
-        return self.strain.strain(self.balls.row, fs.state.azimuth, fs.state.Q, gain, bias)
+        return self.strain_of(fs.state, gain, bias)
+
+    def strain_of(self, state, gain=None, bias=None) -> np.ndarray:
+        """Gauge strains of a contact state: direction-resolved, Σ G_r Q_r + G_z Q_z, when the strain model
+        has ``G_rz``, else Σ G Q with G along the nominal contact angle."""
+        st, sm = state, self.strain
+        if sm.G_rz is None:
+            return sm.strain(self.balls.row, st.azimuth, st.Q, gain, bias)
+        eps = sm.strain_rz(self.balls.row, st.azimuth, st.Q_r, st.Q_z)
+        if gain is not None:
+            eps = eps * gain
+        if bias is not None:
+            eps = eps + bias
+        return eps
 
     def jacobian(self, delta, cage_angle=0.0, step=None) -> np.ndarray:
         """∂h/∂δ_D (..., n_gauges, 5) by central differences (steps 1e-8 m and 1e-8/R rad).

@@ -32,10 +32,14 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def _default_log() -> Path:
-    here = Path(__file__).resolve().parent.parent / "recordings" / "rig-case-1.mcap"
-    if here.exists():
-        return here
-    raise FileNotFoundError("no default log: pass --log FILE.mcap (the sample recordings ship with the repository)")
+    """The shipped sample log: ``recordings/rig-case-1.mcap`` of the working directory (a clone of the
+    repository) or of the source tree this package runs from."""
+    for base in (Path.cwd(), Path(__file__).resolve().parent.parent):
+        p = base / "recordings" / "rig-case-1.mcap"
+        if p.exists():
+            return p
+    raise FileNotFoundError("no default log recordings/rig-case-1.mcap here: pass --log FILE.mcap (the sample "
+                            "recordings ship with the repository)")
 
 
 def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:

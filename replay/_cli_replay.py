@@ -109,5 +109,5 @@ def format_summary(res: dict) -> str:
             lines.append(f"  {name:<4} {a['rmse']:9.1f} {nr:>7} {a['bias']:9.1f} {a['max_abs']:9.1f} "
                          f"{a['coverage_2sigma']:6.3f}")
         if res.get("anees") is not None:
-            lines.append(f"ANEES (δ_D, 5 states): {res['anees']:.2f}")
+            lines.append(f"ANEES (5 loads; 5 for a consistent filter): {res['anees']:.2f}")
     return "\n".join(lines)

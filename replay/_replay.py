@@ -11,8 +11,9 @@ One pass over the log in blocks (``StrainLog.iter_blocks``, bounded memory):
 3. **Outputs**: each block's estimates go to the callbacks (MCAP, CSV writers: written atomically).
 4. **Accuracy** when the log has truth topics (simulated logs; the estimator never reads them): streamed
    statistics per load after the burn-in (``burn_in_revolutions`` cage revolutions at the first block's
-   speed): RMSE, RMSE / std of the truth, bias, max error, 2σ coverage; ANEES of δ_D (truth
-   displacement) and the average NIS.
+   speed): RMSE, RMSE / std of the truth, bias, max error, 2σ coverage; ANEES of the five loads (the
+   load states against ``/truth/loads``; ``anees_delta``: of δ_D against ``/truth/displacement``, which on a
+   reference-truth log belongs to a different model) and the average NIS.
 """
 
 from __future__ import annotations
@@ -78,11 +79,11 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None) -> Re
 
 
 def default_strain_model() -> StrainModel:
-    """Strain influence of the built-in gauge layout (the built-in FE study; cached after the first run)."""
+    """The estimator's strain observation model of the built-in gauge layout (direction-resolved, from the
+    built-in FE study; computed once, then cached)."""
     from . import _truth
 
-    fe = _truth.ring_study()
-    return StrainModel(fe.strain_azimuth, fe.strain, _truth.default_layout_from(fe.gauges))
+    return _truth.estimator_strain_model()
 
 
 def build_ukf(config: ReplayConfig = ReplayConfig()) -> BearingUKF:
@@ -154,6 +155,8 @@ class _Acc:
         self.tmax = np.full(5, -np.inf)
         self.nees_sum = 0.0
         self.nees_n = 0
+        self.nd_sum = 0.0
+        self.nd_n = 0
 
     def add(self, est, sig, truth):
         ok = np.isfinite(truth) & np.isfinite(est)
@@ -169,13 +172,28 @@ class _Acc:
         self.tmin = np.minimum(self.tmin, np.where(ok, truth, np.inf).min(0, initial=np.inf))
         self.tmax = np.maximum(self.tmax, np.where(ok, truth, -np.inf).max(0, initial=-np.inf))
 
-    def add_nees(self, err, P):
+    @staticmethod
+    def _nees(err, P):
+        out = np.full(err.shape[0], np.nan)
         ok = np.all(np.isfinite(err), axis=1)
         if ok.any():
             e = err[ok]
-            v = np.linalg.solve(P[ok], e[..., None])[..., 0]
-            self.nees_sum += float((e * v).sum())
-            self.nees_n += int(ok.sum())
+            out[ok] = (e * np.linalg.solve(P[ok], e[..., None])[..., 0]).sum(-1)
+        return out
+
+    def add_nees(self, err, P):
+        """NEES of the loads (5 states) per sample; accumulated; returned (n,) (NaN without truth)."""
+        ne = self._nees(err, P)
+        ok = np.isfinite(ne)
+        self.nees_sum += float(ne[ok].sum())
+        self.nees_n += int(ok.sum())
+        return ne
+
+    def add_nees_delta(self, err, P):
+        ne = self._nees(err, P)
+        ok = np.isfinite(ne)
+        self.nd_sum += float(ne[ok].sum())
+        self.nd_n += int(ok.sum())
 
     def result(self) -> dict:
         out = {}
@@ -197,11 +215,13 @@ class _Acc:
 
 def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | None = None,
            callbacks: tuple[Callable[[EstimateChunk], None], ...] = (), progress=None,
-           t_end: float | None = None) -> dict:
+           t_end: float | None = None, record_nees: list | None = None,
+           record_innovation: list | None = None) -> dict:
     """Replay the strain log ``path`` through the UKF; returns the summary (``--json`` of the CLI).
 
     ``callbacks`` receive every block's :class:`EstimateChunk`; ``progress(done_s, total_s)`` is called per
-    block; ``t_end`` [s] stops early.
+    block; ``t_end`` [s] stops early; ``record_nees`` (a list) receives (t, NEES of the loads) per block
+    after the burn-in; ``record_innovation`` the normalised innovations (n, G) after the burn-in.
     """
     path = Path(path)
     ukf = ukf or build_ukf(config)
@@ -301,10 +321,13 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
                     tl = truth_l.at(b.t)
                     if keep.any():
                         acc.add(r.loads[keep], sd[keep], tl[keep])
-                    if truth_d is not None:
-                        td = truth_d.at(b.t)
-                        if keep.any():
-                            acc.add_nees(r.delta[keep] - td[keep], r.P_delta[keep])
+                        ne = acc.add_nees(r.loads[keep] - tl[keep], r.P_loads[keep])
+                        if record_nees is not None:
+                            record_nees.append((b.t[keep], ne))
+                if record_innovation is not None and burn_end is not None:
+                    record_innovation.append(r.innov_norm[b.t >= burn_end])
+                    if truth_d is not None and keep.any():
+                        acc.add_nees_delta(r.delta[keep] - truth_d.at(b.t)[keep], r.P_delta[keep])
                 # lost-filter detector: consecutive gated samples
                 g = r.gated
                 if g.all():
@@ -331,7 +354,8 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
         "wall_s": wall, "realtime_factor": dur / wall if wall > 0 else None,
         "us_per_sample": wall / n_samples * 1e6 if n_samples else None,
         "accuracy": acc.result() if has_truth else None,
-        "anees": acc.nees_sum / acc.nees_n / 5 * 5 if acc.nees_n else None,
+        "anees": acc.nees_sum / acc.nees_n if acc.nees_n else None,
+        "anees_delta": acc.nd_sum / acc.nd_n if acc.nd_n else None,
         "anis": nis_sum / n_nis if n_nis else None,
         "anis_per_dof": nis_sum / nis_dof if nis_dof else None,
         "gated_samples": n_gated, "acquisitions": n_acq, "masked_gauges": masked,

@@ -55,6 +55,7 @@ from scipy import signal
 
 from flexbearing.model import BallSet, Bearing, ball_set, capacity
 from flexbearing.model._flexible import solve_flexible
+from flexbearing.model._measurement import StrainMeasurement
 from flexbearing.model._kinematics import loaded_cage_ratio, nominal_cage_ratio
 from flexbearing.model._reference import RaceCompliance, solve_reference
 from flexbearing.model._ring import RingModel
@@ -1076,8 +1077,7 @@ def _run_reduced(bundle: TruthModels, sc, T, s: SimSettings, phase0, out: _Outpu
             bad = int(np.flatnonzero(~cap.ok)[0])
             raise CapacityError(f"t = {t[bad]:.4f} s: loads {np.round(F[bad], 1).tolist()} exceed the capacity")
         pmax = max(pmax, float(cap.max_pressure.max()))
-        psi = balls.azimuth0 + cage[:, balls.row]
-        clean = sm.strain(balls.row, psi, fsx.state.Q)
+        clean = StrainMeasurement(balls, ring, sm).strain_of(fsx.state)  # the estimator's observation model
         x = clean + s.sensor.noise_rms * noise_rng.standard_normal(clean.shape)
         out.chunk(k0, t, x, clean, F, sol.displacement, fsx.state.Q, cage, ratio[None, :] * om[:, None], th, om,
                   np.zeros_like(t), np.ones(k.size, bool))

@@ -32,7 +32,7 @@ from ._ringfile import FEResults, load_fe_results, save_fe_results
 log = logging.getLogger("flexbearing.replay.truth")
 
 #: Bump when the FE code changes its results, so stale caches are not reused.
-FE_CODE_VERSION = 4
+FE_CODE_VERSION = 5
 #: Axial offset of the extra gauge rows of the reference study [m] (gauge-position deviations).
 GAUGE_DZ = 1.0e-3
 #: Bolt-stiffness scales of the sensitivity studies (simulator deviations ±30 %).
@@ -105,6 +105,18 @@ def run_study(geometry: _fe.RingGeometry, settings: _fe.FESettings, gauges=None,
 def ring_study(progress=None, cache=True) -> FEResults:
     """The ring-model study of the built-in geometry."""
     return run_study(_fe.RingGeometry(), ring_study_settings(), progress=progress, cache=cache)[0]
+
+
+def estimator_strain_model(progress=None, cache=True) -> StrainModel:
+    """The estimator's strain observation model: the ring study's gauge strain per unit radial and axial
+    ball load (direction-resolved, ε_g = Σ_n G_r,g(ψ_n) Q_r,n + G_z,g(ψ_n) Q_z,n), nominal gauge positions.
+    ``G`` (the strain per unit load along the row's nominal contact angle) is kept for the simpler model."""
+    res, srz = run_study(_fe.RingGeometry(), ring_study_settings(), progress=progress, cache=cache)
+    if srz is None:
+        raise ValueError(f"{cache_dir()}: cached ring study without the direction-resolved strain; "
+                         f"delete the cache to recompute it")
+    layout = default_layout_from(res.gauges)
+    return StrainModel(res.strain_azimuth, res.strain, layout, srz, {"source": "ring study, direction-resolved"})
 
 
 def _reference_gauges() -> np.ndarray:
@@ -186,7 +198,7 @@ def default_truth_models(progress=None):
         G_nom = np.einsum("rsdg,rd->rsg", out, normals)
         return StrainModel(az, G_nom, layout, out, {"bolt_scale": scale})
 
-    reduced = StrainModel(ring_res.strain_azimuth, ring_res.strain, layout)
+    reduced = estimator_strain_model(progress=progress)
     return TruthModels(bearing=bearing, layout=layout, race=race, strain=strain,
                        ring=default_ring_model(), reduced_strain=reduced,
                        gauge_radius=_fe.RingGeometry().outer_radius)

@@ -148,3 +148,23 @@ def test_per_row_cage_and_loads_equal_numpy(balls, strain_model):
     assert np.array_equal(e1, e2)
     with pytest.raises(ValueError, match="cage"):
         fast.h(d, np.zeros((d.shape[0], 3)))
+
+
+def test_direction_resolved_strain_equals_numpy(balls, strain_model):
+    """With G_rz the kernel evaluates Σ G_r Q_r + G_z Q_z like StrainModel.strain_rz (contact angles of
+    the flexible solution)."""
+    G = strain_model.G
+    rng = np.random.default_rng(7)
+    G_rz = np.stack([0.9 * G, 0.4 * G + 0.1 * rng.standard_normal(G.shape) * np.abs(G).max()], axis=2)
+    sm = StrainModel(strain_model.azimuth, G, strain_model.layout, G_rz)
+    meas = _meas(balls, sm, default_ring_model().truncated(6))
+    fast = FastStrainMeasurement(meas)
+    assert fast.rz
+    d, cage = _sigma(41)
+    eps, _ = fast.h(d, cage)
+    fs = meas.state(d, cage)
+    ref = sm.strain_rz(balls.row, fs.state.azimuth, fs.state.Q_r, fs.state.Q_z)
+    assert _rel(eps, ref) < RTOL
+    assert _rel(meas.h(d, cage), ref) < 1e-14
+    # and differs from the nominal-angle model (the test would pass trivially otherwise)
+    assert _rel(eps, strain_model.strain(balls.row, fs.state.azimuth, fs.state.Q)) > 1e-2
