@@ -64,6 +64,7 @@ eigenvalue-clipped square root (counted); a flexible solve that does not converg
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
@@ -74,7 +75,9 @@ import numpy as np
 from flexbearing.model._kinematics import nominal_cage_ratio
 from flexbearing.model._measurement import StrainMeasurement
 
-from ._fast_h import FastStrainMeasurement, _geometry, _inverse_iterate, _point_outputs
+from ._fast_h import FastStrainMeasurement, _geometry, _inverse_solve
+
+log = logging.getLogger("flexbearing.estimator")
 
 __all__ = ["BearingUKFConfig", "StateLayout", "BearingUKF", "BlockResult", "GATE_MODES"]
 
@@ -128,6 +131,16 @@ class BearingUKFConfig:
     gauge_errors: str = "estimate"
     #: Carry gauge gain errors as states (else ignored beyond ``model_error_rms``).
     gain_states: bool = False
+    #: Carry the gauges' axial position errors as states (needs a strain model with ``G_rz_dz``; a
+    #: 0.5 mm mounting tolerance biased Fx by 1 kN without them).
+    position_states: bool = True
+    #: ``"consider"`` (Schmidt: their uncertainty is carried into the loads' σ, never updated; default)
+    #: or ``"estimate"``.
+    position_mode: str = "consider"
+    #: Initial 1σ of the gauges' axial positions [m] (uniform ±0.5 mm has σ = 0.29 mm).
+    sigma0_position: float = 0.29e-3
+    #: Random-walk density of the gauge positions [m²/s].
+    q_position: float = 0.0
     #: Innovation gate: ``off``, ``joint`` or ``per_gauge``.
     gate: str = "per_gauge"
     #: χ² probability of the gate thresholds [-] (0.9999: one false rejection per 10⁴ tests).
@@ -165,6 +178,8 @@ class BearingUKFConfig:
             raise ValueError(f"ukf.shapes must be >= 0, got {self.shapes}")
         if self.gauge_errors not in ("consider", "estimate"):
             raise ValueError(f"ukf.gauge_errors must be 'consider' or 'estimate', got {self.gauge_errors!r}")
+        if self.position_mode not in ("consider", "estimate"):
+            raise ValueError(f"ukf.position_mode must be 'consider' or 'estimate', got {self.position_mode!r}")
         if self.gate not in GATE_MODES:
             raise ValueError(f"ukf.gate must be one of {GATE_MODES}, got {self.gate!r}")
         if not 0.0 < self.gate_probability < 1.0:
@@ -212,6 +227,8 @@ class StateLayout:
     bias: bool = True
     #: Gain states present.
     gain: bool = True
+    #: Axial gauge-position states present.
+    position: bool = False
     names: tuple[str, ...] = field(init=False)
 
     def __post_init__(self):
@@ -221,6 +238,8 @@ class StateLayout:
             names += [f"bias_{g}" for g in range(G)]
         if self.gain:
             names += [f"gain_{g}" for g in range(G)]
+        if self.position:
+            names += [f"dz_{g}" for g in range(G)]
         names += [f"ratio_{r}" for r in range(R)]
         object.__setattr__(self, "names", tuple(names))
 
@@ -246,6 +265,13 @@ class StateLayout:
     def i_gain(self) -> int:
         """First gain index (-1 if none)."""
         return self.n_rows + 5 + (self.n_gauges if self.bias else 0) if self.gain else -1
+
+    @property
+    def i_position(self) -> int:
+        """First axial gauge-position index (-1 if none)."""
+        if not self.position:
+            return -1
+        return self.n_rows + 5 + (self.n_gauges if self.bias else 0) + (self.n_gauges if self.gain else 0)
 
     @property
     def ratio(self) -> slice:
@@ -377,8 +403,6 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
     phi_tmp = np.zeros(n_sh + 1)
     dr0 = np.zeros(N)
     dz0 = np.zeros(N)
-    nr = np.zeros(N)
-    dq = np.zeros(N)
     c = np.zeros(n_sh)
     c_mean = np.zeros(n_sh)
     nu_ = 5 + n_sh
@@ -387,13 +411,16 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
     perm = np.zeros(nu_, dtype=np.int64)
     perm0 = np.zeros(nu_, dtype=np.int64)
     rhs = np.zeros(nu_)
+    step = np.zeros(nu_)
     dw = np.zeros(5)
     d_mean = np.zeros(5)
     L = np.zeros((n, n))
     cP = np.zeros((n, n))
     n_sig = 2 * n + 1
     n_slot = 1 + 2 * n_nl
-    H0 = np.zeros((n_slot, G))
+    i_p = lay[8]
+    n_out = scoef.shape[2] // 2 if rz else scoef.shape[2]  # G, or 2G with the axial derivative
+    H0 = np.zeros((n_slot, n_out))
     FL = np.zeros((n_slot, 5))
     slot_of = np.zeros(n_sig, dtype=np.int64)
     Zs = np.zeros((n_sig, G))
@@ -418,7 +445,7 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
     Fbar = np.zeros(5)
     PFF = np.zeros((5, 5))
     d = np.zeros(5)
-    eps = np.zeros(G)
+    eps = np.zeros(n_out)
     Fp = np.zeros(5)
     nonlin = np.zeros(n, dtype=np.bool_)
     consider = np.zeros(n, dtype=np.bool_)
@@ -428,6 +455,9 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
                 consider[i_b + g] = True
             if i_g >= 0:
                 consider[i_g + g] = True
+    if lay[9] != 0 and i_p >= 0:
+        for g in range(G):
+            consider[i_p + g] = True
     n_fb = 0
     n_unc = 0
     n_chord_fb = 0
@@ -509,8 +539,8 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
                             dw[j] = cw[j]
                         for j in range(n_sh):
                             c[j] = cw[5 + j]
-                        it, ok = _inverse_iterate(dw, c, d, max_iter, tol, False, Phi, T, Cs, Sn, consts, J, perm,
-                                                  rhs, dr0, dz0)
+                        it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, True, Phi, T, Cs, Sn, consts, J,
+                                                perm, rhs, step, dr0, dz0, Gi, eps, Fp)
                         if not ok:
                             n_unc += 1
                         for j in range(5):
@@ -528,20 +558,19 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
                             dw[j] = d_mean[j]
                         for j in range(n_sh):
                             c[j] = c_mean[j]
-                        it, ok = _inverse_iterate(dw, c, d, chord_max, tol, True, Phi, T, Cs, Sn, consts, J0, perm0,
-                                                  rhs, dr0, dz0)
+                        it, ok = _inverse_solve(dw, c, d, chord_max, tol, True, False, Phi, T, Cs, Sn, consts, J0,
+                                                perm0, rhs, step, dr0, dz0, Gi, eps, Fp)
                         if not ok:
                             n_chord_fb += 1
                             for j in range(5):
                                 dw[j] = d_mean[j]
                             for j in range(n_sh):
                                 c[j] = c_mean[j]
-                            it, ok = _inverse_iterate(dw, c, d, max_iter, tol, False, Phi, T, Cs, Sn, consts, J,
-                                                      perm, rhs, dr0, dz0)
+                            it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, False, Phi, T, Cs, Sn, consts,
+                                                    J, perm, rhs, step, dr0, dz0, Gi, eps, Fp)
                             if not ok:
                                 n_unc += 1
-                    _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, Fp)
-                    for g in range(G):
+                    for g in range(n_out):
                         H0[slot, g] = eps[g]
                     for j in range(5):
                         FL[slot, j] = dw[j]  # the displacement of this sigma point's loads
@@ -571,7 +600,10 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
                 g = idx[a]
                 gain = 1.0 + (x[i_g + g] + sig[i_g + g] if i_g >= 0 else 0.0)
                 bias = x[i_b + g] + sig[i_b + g] if i_b >= 0 else 0.0
-                Zs[s, a] = gain * H0[sl, g] + bias
+                h0 = H0[sl, g]
+                if i_p >= 0:  # axial gauge-position error, to first order
+                    h0 += (x[i_p + g] + sig[i_p + g]) * H0[sl, G + g]
+                Zs[s, a] = gain * h0 + bias
             for j in range(5):
                 Fs[s, j] = FL[sl, j]
         # weighted means
@@ -768,7 +800,7 @@ def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoe
     """One evaluation of the flexible inverse and the strains; ``cw`` (δ_D, c) updated in place."""
     N = consts.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
-    G = scoef.shape[2] // 2 if rz else scoef.shape[2]
+    G = scoef.shape[2] // 2 if rz else scoef.shape[2]  # outputs: G strains (and G axial derivatives)
     Phi = np.zeros((N, n_sh))
     T = np.zeros((N, n_sh))
     Cs = np.zeros(N)
@@ -785,10 +817,10 @@ def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoe
     _geometry(cage_r, consts[0], row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
     d = cw[:5].copy()
     c = cw[5:].copy()
-    _inverse_iterate(d, c, F, max_iter, tol, False, Phi, T, Cs, Sn, consts, J, perm, rhs, dr0, dz0)
     eps = np.zeros(G)
     Fp = np.zeros(5)
-    _point_outputs(c, Phi, Cs, Sn, dr0, dz0, consts, Gi, eps, Fp)
+    _inverse_solve(d, c, F, max_iter, tol, False, False, Phi, T, Cs, Sn, consts, J, perm, rhs, np.zeros(nu_),
+                   dr0, dz0, Gi, eps, Fp)
     cw[:5] = d
     cw[5:] = c
     return eps, d
@@ -815,7 +847,10 @@ class BearingUKF:
         rows = balls.bearing.rows
         self.n_rows = len(rows)
         self.n_gauges = measurement.n_gauges
-        self.layout = StateLayout(self.n_rows, self.n_gauges, config.bias_states, config.gain_states)
+        pos = config.position_states and self.fast.dz
+        if config.position_states and not self.fast.dz:
+            log.info("gauge-position states off: the strain model has no axial derivative (G_rz_dz)")
+        self.layout = StateLayout(self.n_rows, self.n_gauges, config.bias_states, config.gain_states, pos)
         lay = self.layout
         #: Nominal cage ratio per row [-] and ball spacing 2π/Z per row [rad].
         self.rho = np.array([nominal_cage_ratio(r) for r in rows])
@@ -828,6 +863,8 @@ class BearingUKF:
             q[lay.i_bias:lay.i_bias + self.n_gauges] = config.q_bias
         if lay.gain:
             q[lay.i_gain:lay.i_gain + self.n_gauges] = config.q_gain
+        if lay.position:
+            q[lay.i_position:lay.i_position + self.n_gauges] = config.q_position
         q[lay.ratio] = config.q_ratio
         #: Process-noise density per state (diagonal) [unit²/s].
         self.q = q
@@ -841,7 +878,8 @@ class BearingUKF:
         self.thr1 = float(chi2.ppf(config.gate_probability, 1))
         self.thrm = np.r_[np.inf, chi2.ppf(config.gate_probability, np.arange(1, self.n_gauges + 1))]
         self._lay = np.array([self.n_rows, self.n_gauges, lay.loads.start, lay.i_bias, lay.i_gain,
-                              lay.ratio.start, lay.n_nonlinear, int(config.gauge_errors == "consider")],
+                              lay.ratio.start, lay.n_nonlinear, int(config.gauge_errors == "consider"),
+                              lay.i_position, int(config.position_mode == "consider")],
                              dtype=np.int64)
         self.counters = np.zeros(3, dtype=np.int64)
 
@@ -866,6 +904,8 @@ class BearingUKF:
             s[lay.i_bias:lay.i_bias + self.n_gauges] = cfg.sigma0_bias
         if lay.gain:
             s[lay.i_gain:lay.i_gain + self.n_gauges] = cfg.sigma0_gain
+        if lay.position:
+            s[lay.i_position:lay.i_position + self.n_gauges] = cfg.sigma0_position
         s[lay.ratio] = cfg.sigma0_ratio
         cw = np.zeros(5 + self.fast.n_coords)
         if delta is not None:
@@ -1004,8 +1044,9 @@ class BearingUKF:
 
     # -- single-point model (the filterpy reference's hx) -----------------------------------------
     def solve_point(self, x, cw):
-        """Strains (G,) without gauge errors, displacement (5,) and the new warm start of one state ``x``
-        (flexible inverse to ``config.tol`` from the warm start ``cw`` (5 + n_c,))."""
+        """Strains (G,) without gauge errors (then their axial derivatives (G,) with position states),
+        displacement (5,) and the new warm start of one state ``x`` (flexible inverse to ``config.tol``
+        from the warm start ``cw`` (5 + n_c,))."""
         lay = self.layout
         cw = np.array(cw, dtype=float)
         eps, d = _point_model(np.ascontiguousarray(x[lay.cage]), np.ascontiguousarray(x[lay.loads]), cw,
@@ -1015,7 +1056,11 @@ class BearingUKF:
     def hx_point(self, x, cw) -> np.ndarray:
         """Gauge strains (G,) of one state ``x`` (n,), the flexible inverse solved to ``config.tol``."""
         lay = self.layout
-        eps, _, _ = self.solve_point(x, cw)
+        out, _, _ = self.solve_point(x, cw)
+        G = self.n_gauges
+        eps = out[:G]
+        if lay.position:
+            eps = eps + x[lay.i_position:lay.i_position + G] * out[G:2 * G]
         if lay.gain:
             eps = eps * (1.0 + x[lay.i_gain:lay.i_gain + self.n_gauges])
         if lay.bias:

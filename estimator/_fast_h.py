@@ -69,7 +69,7 @@ def _geometry(cage_r, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs,
         s1 = math.sin(psi)
         Cs[n] = c1
         Sn[n] = s1
-        _angle_terms(c1, s1, M, m0, K, phi_tmp, four)
+        _angle_terms(c1, s1, M, m0, 0 if use_tab else K, phi_tmp, four)  # no Fourier terms with the table
         for i in range(n_sh):
             Phi[n, i] = phi_tmp[i]
         if n_sh > 0:
@@ -237,37 +237,45 @@ def _flex_iterate(c, max_iter, tol, chord, Phi, T, dr0, dz0, consts, J, perm, rh
 
 
 @nb.njit(cache=True, fastmath=False)
-def _inverse_iterate(d, c, Ft, max_iter, tol, chord, Phi, T, Cs, Sn, consts, Jm, perm, rhs, dr0, dz0):
+def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, consts, Jm, perm, rhs, step,
+                   dr0, dz0, Gi, eps, Fout):
     """Solve the coupled flexible inverse for (δ_D, c) in place: loads F(δ_D, c) = ``Ft`` (eq. 12) and
-    G(δ_D, c) = c − Σ_n Θ_n q_n = 0 (eqs. 13–19), the ball positions given (Cs, Sn, Φ, Θ).
+    G(δ_D, c) = c − Σ_n Θ_n q_n = 0 (eqs. 13–19), the ball positions given (Cs, Sn, Φ, Θ); the gauge
+    strains ``eps`` and loads ``Fout`` of the final point come out of the same pass (see _point_outputs).
 
     Unknowns u = (δ_D (5), c (n_sh)); Newton (``chord=False``: the Jacobian
-    [[∂F/∂δ, ∂F/∂c], [∂G/∂δ, ∂G/∂c]] rebuilt and LU-factored into (Jm, perm) every step) or chord steps with
-    the factored matrix in (Jm, perm). Per ball, with the contact stiffness K2 = Q' n nᵀ + (Q/s)(I − n nᵀ)
+    [[∂F/∂δ, ∂F/∂c], [∂G/∂δ, ∂G/∂c]] rebuilt every pass and LU-factored into (Jm, perm)) or chord steps
+    with the factored matrix in (Jm, perm). Per ball, with the contact stiffness K2 = Q' n nᵀ + (Q/s)(I − n nᵀ)
     of (f_r, f_z) = Q n in (d_r, d_z): ∂F/∂δ = Σ Jᵀ K2 J, ∂F/∂c = −Σ Jᵀ K2 e_r φᵀ, ∂G/∂δ = −Σ Θ wᵀ K2 J,
-    ∂G/∂c = I + Σ Θ (wᵀ K2 e_r) φᵀ. Stops when Σ_n |Q'_n Δs_n| ≤ ``tol`` [N]. Leaves ``dr0, dz0`` at the
-    final δ_D. Returns (steps, converged).
+    ∂G/∂c = I + Σ Θ (wᵀ K2 e_r) φᵀ. Converged when the last step moves the contacts by Σ_n |Q'_n Δs_n| ≤
+    ``tol`` [N] (measured in the pass at the new point, which also gives the outputs); at most ``max_iter``
+    steps. ``factor_last`` (Newton): also factor the Jacobian built at the converged point (for chords).
+    Returns (steps, converged).
     """
     Ri, zi, A, Kn, wr, wz = consts[1], consts[2], consts[5], consts[6], consts[7], consts[8]
     N = A.shape[0]
     n_sh = c.shape[0]
     nu = 5 + n_sh
+    n_g = eps.shape[0]
+    rz = Gi.shape[1] == 2 * n_g
     it = 0
-    dsum = math.inf
-    jr = np.empty(5)
-    jz = np.empty(5)
-    for _ in range(max_iter):
+    conv = False
+    have_step = False
+    for pss in range(max_iter + 1):
         _displacement_terms(d, Cs, Sn, consts, dr0, dz0)
         for i in range(5):
             rhs[i] = -Ft[i]
         for i in range(n_sh):
             rhs[5 + i] = c[i]
+        for g in range(n_g):
+            eps[g] = 0.0
         if not chord:
             for i in range(nu):
                 for j in range(nu):
                     Jm[i, j] = 0.0
             for i in range(n_sh):
                 Jm[5 + i, 5 + i] = 1.0
+        dsum = 0.0
         for n in range(N):
             ur = 0.0
             for i in range(n_sh):
@@ -284,31 +292,46 @@ def _inverse_iterate(d, c, Ft, max_iter, tol, chord, Phi, T, Cs, Sn, consts, Jm,
             n_z = d_z / sd
             fr = q_n * n_r
             fz = q_n * n_z
+            dQ = 1.5 * Kn[n] * root
             cs = Cs[n]
             sn = Sn[n]
             z = zi[n]
             R = Ri[n]
-            jr[0] = cs
-            jr[1] = sn
-            jr[2] = 0.0
-            jr[3] = -z * sn
-            jr[4] = z * cs
-            jz[0] = 0.0
-            jz[1] = 0.0
-            jz[2] = 1.0
-            jz[3] = R * sn
-            jz[4] = -R * cs
-            for i in range(5):
-                rhs[i] += jr[i] * fr + jz[i] * fz
+            j0 = cs
+            j1 = sn
+            j3 = -z * sn
+            j4 = z * cs
+            k3 = R * sn
+            k4 = -R * cs
+            # residual: Σ Jᵀ f − Ft and c − Σ Θ (w·f)
+            rhs[0] += j0 * fr
+            rhs[1] += j1 * fr
+            rhs[2] += fz
+            rhs[3] += j3 * fr + k3 * fz
+            rhs[4] += j4 * fr + k4 * fz
             qq = wr[n] * fr + wz[n] * fz
             for i in range(n_sh):
                 rhs[5 + i] -= T[n, i] * qq
+            # outputs at this point
+            if rz:
+                for g in range(n_g):
+                    eps[g] += Gi[n, g] * fr + Gi[n, n_g + g] * fz
+            else:
+                for g in range(n_g):
+                    eps[g] += Gi[n, g] * q_n
+            if have_step:  # contact motion of the last step
+                ddr = j0 * step[0] + j1 * step[1] + j3 * step[3] + j4 * step[4]
+                for i in range(n_sh):
+                    ddr -= Phi[n, i] * step[5 + i]
+                ddz = step[2] + k3 * step[3] + k4 * step[4]
+                dsum += abs(dQ * (n_r * ddr + n_z * ddz))
             if not chord:
-                dQ = 1.5 * Kn[n] * root
                 q_s = q_n / sd
                 krr = dQ * n_r * n_r + q_s * n_z * n_z
                 kzz = dQ * n_z * n_z + q_s * n_r * n_r
                 krz = (dQ - q_s) * n_r * n_z
+                jr = (j0, j1, 0.0, j3, j4)
+                jz = (0.0, 0.0, 1.0, k3, k4)
                 for j in range(5):
                     ar = krr * jr[j] + krz * jz[j]  # (K2 J)_r
                     az = krz * jr[j] + kzz * jz[j]  # (K2 J)_z
@@ -326,39 +349,27 @@ def _inverse_iterate(d, c, Ft, max_iter, tol, chord, Phi, T, Cs, Sn, consts, Jm,
                     ti = T[n, i] * wcr
                     for j in range(n_sh):
                         Jm[5 + i, 5 + j] += ti * Phi[n, j]
+        for k in range(5):
+            Fout[k] = rhs[k] + Ft[k]
+        if have_step and dsum <= tol:
+            conv = True
+            break
+        if pss == max_iter:
+            break
         if not chord:
             _lu_factor(Jm, perm, nu)
         _lu_solve(Jm, perm, rhs, nu)
-        # convergence: Σ |Q'_n Δs_n| of this step
-        dsum = 0.0
-        for n in range(N):
-            ur = 0.0
-            for i in range(n_sh):
-                ur += Phi[n, i] * c[i]
-            d_r = dr0[n] - ur
-            d_z = dz0[n]
-            sd = math.hypot(d_r, d_z)
-            dn = sd - A[n]
-            if dn <= 0.0:
-                continue
-            cs = Cs[n]
-            sn = Sn[n]
-            z = zi[n]
-            R = Ri[n]
-            ddr = cs * rhs[0] + sn * rhs[1] - z * sn * rhs[3] + z * cs * rhs[4]
-            for i in range(n_sh):
-                ddr -= Phi[n, i] * rhs[5 + i]
-            ddz = rhs[2] + R * sn * rhs[3] - R * cs * rhs[4]
-            dsum += abs(1.5 * Kn[n] * math.sqrt(dn) * (d_r * ddr + d_z * ddz) / sd)
         for i in range(5):
             d[i] -= rhs[i]
         for i in range(n_sh):
             c[i] -= rhs[5 + i]
+        for i in range(nu):
+            step[i] = rhs[i]
+        have_step = True
         it += 1
-        if dsum <= tol:
-            break
-    _displacement_terms(d, Cs, Sn, consts, dr0, dz0)
-    return it, dsum <= tol
+    if conv and factor_last and not chord:
+        _lu_factor(Jm, perm, nu)
+    return it, conv
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -502,10 +513,18 @@ class FastStrainMeasurement:
         self._coef = f(ring.coef[:, 0] if n_sh else np.zeros((n_rows, 0, 2 * ring.K + 1)))
         #: Direction-resolved strain (the strain model has G_rz): Σ G_r Q_r + G_z Q_z.
         self.rz = sm.G_rz is not None
-        if self.rz:  # radial then axial influence as 2 n_g columns
+        #: The influence has an axial derivative (gauge-position states): outputs (strain, ∂strain/∂z).
+        self.dz = self.rz and sm.G_rz_dz is not None
+        if self.rz:  # radial block then axial block; with dz each block is (G, ∂G/∂z)
             Grz = np.asarray(sm.G_rz, float)
+            r_blk = [Grz[:, :, 0, :]]
+            z_blk = [Grz[:, :, 1, :]]
+            if self.dz:
+                D = np.asarray(sm.G_rz_dz, float)
+                r_blk.append(D[:, :, 0, :])
+                z_blk.append(D[:, :, 1, :])
             self._scoef = np.ascontiguousarray(np.concatenate(
-                [_catmull_rom_coef(Grz[:, :, 0, :]), _catmull_rom_coef(Grz[:, :, 1, :])], axis=2))
+                [_catmull_rom_coef(a) for a in r_blk + z_blk], axis=2))
         else:
             self._scoef = f(sm._coef)
         self.theta = theta
@@ -563,7 +582,10 @@ class FastStrainMeasurement:
             mi, tl = int(max_iter), float(tol)
         else:
             mi, tl = int(n_iter), 0.0
-        return _h_kernel(delta, cage, c0, mi, tl, *self.model_arrays, bool(shared_jacobian))
+        eps, c, it, F = _h_kernel(delta, cage, c0, mi, tl, *self.model_arrays, bool(shared_jacobian))
+        if self.dz:  # drop the axial-derivative outputs
+            eps = np.ascontiguousarray(eps[:, :self.n_gauges])
+        return eps, c, it, F
 
     @property
     def model_arrays(self) -> tuple:

@@ -42,18 +42,21 @@ class StrainMeasurement:
         return flexible_state(self.balls, self.ring, delta, cage_angle, modal0=modal0, max_iter=max_iter, tol=tol)
 
     def h(self, delta, cage_angle=0.0, *, modal0=None, max_iter: int = 50, tol: float = 1e-9,
-          gain=None, bias=None) -> np.ndarray:
+          gain=None, bias=None, dz=None) -> np.ndarray:
         """Gauge strains (..., n_gauges) [m/m]; batched over the leading axes of ``delta``/``cage_angle``."""
         fs = self.state(delta, cage_angle, modal0=modal0, max_iter=max_iter, tol=tol)
-        return self.strain_of(fs.state, gain, bias)
+        return self.strain_of(fs.state, gain, bias, dz)
 
-    def strain_of(self, state, gain=None, bias=None) -> np.ndarray:
+    def strain_of(self, state, gain=None, bias=None, dz=None) -> np.ndarray:
         """Gauge strains of a contact state: direction-resolved, Σ G_r Q_r + G_z Q_z, when the strain model
-        has ``G_rz``, else Σ G Q with G along the nominal contact angle."""
+        has ``G_rz``, else Σ G Q with G along the nominal contact angle; ``dz`` (n_g,) [m] axial gauge
+        shifts (first order, needs ``G_rz_dz``); then ``gain`` ⊙ ε + ``bias``."""
         st, sm = state, self.strain
         if sm.G_rz is None:
+            if dz is not None:
+                raise ValueError("gauge shifts need a direction-resolved strain model with G_rz_dz")
             return sm.strain(self.balls.row, st.azimuth, st.Q, gain, bias)
-        eps = sm.strain_rz(self.balls.row, st.azimuth, st.Q_r, st.Q_z)
+        eps = sm.strain_rz(self.balls.row, st.azimuth, st.Q_r, st.Q_z, dz)
         if gain is not None:
             eps = eps * gain
         if bias is not None:

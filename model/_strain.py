@@ -79,6 +79,9 @@ class StrainModel:
     G_rz: np.ndarray | None = None
     #: Provenance.
     meta: dict = field(default_factory=dict)
+    #: Optional (n_rows, N_S, 2, n_gauges) derivative of ``G_rz`` with respect to the gauge's axial
+    #: position [1/(N m)] (gauge-position uncertainty: ε(z + Δz) ≈ Σ (G_rz + Δz ∂G_rz/∂z)·(Q_r, Q_z)).
+    G_rz_dz: np.ndarray | None = None
 
     def __post_init__(self):
         G = np.asarray(self.G, float)
@@ -118,10 +121,25 @@ class StrainModel:
             eps = eps + bias
         return eps
 
-    def strain_rz(self, row, psi, Q_r, Q_z) -> np.ndarray:
-        """Direction-resolved strains (..., n_gauges) from the radial and axial load components."""
+    def strain_rz(self, row, psi, Q_r, Q_z, dz=None) -> np.ndarray:
+        """Direction-resolved strains (..., n_gauges) from the radial and axial load components; ``dz``
+        (n_gauges,) [m] shifts the gauges axially to first order (needs ``G_rz_dz``)."""
         if self.G_rz is None:
             raise ValueError("this strain model has no direction-resolved influence (G_rz)")
+        out = self._rz(self.G_rz, row, psi, Q_r, Q_z)
+        if dz is not None:
+            if self.G_rz_dz is None:
+                raise ValueError("this strain model has no axial derivative of its influence (G_rz_dz)")
+            out = out + np.asarray(dz, float) * self._rz(self.G_rz_dz, row, psi, Q_r, Q_z)
+        return out
+
+    def strain_rz_dz(self, row, psi, Q_r, Q_z) -> np.ndarray:
+        """∂ε/∂z_g (..., n_gauges) [1/m]: the strain change per metre of axial gauge shift."""
+        if self.G_rz_dz is None:
+            raise ValueError("this strain model has no axial derivative of its influence (G_rz_dz)")
+        return self._rz(self.G_rz_dz, row, psi, Q_r, Q_z)
+
+    def _rz(self, Grz, row, psi, Q_r, Q_z) -> np.ndarray:
         n = np.size(self.azimuth)
         u = (np.asarray(psi, float) / (2 * np.pi / n)) % n
         j = np.floor(u).astype(np.intp)
@@ -129,7 +147,7 @@ class StrainModel:
         row = np.asarray(row)
         out = 0.0
         for a in range(4):
-            g = self.G_rz[row, (j + a - 1) % n]  # (..., N, 2, n_g)
+            g = Grz[row, (j + a - 1) % n]  # (..., N, 2, n_g)
             out = out + np.einsum("...n,...ng->...g", w[..., a] * Q_r, g[..., 0, :]) \
                 + np.einsum("...n,...ng->...g", w[..., a] * Q_z, g[..., 1, :])
         return out
@@ -137,7 +155,8 @@ class StrainModel:
     def coarsened(self) -> "StrainModel":
         """Every second grid point (for :func:`interpolation_error`)."""
         G_rz = None if self.G_rz is None else self.G_rz[:, ::2]
-        return StrainModel(self.azimuth[::2], self.G[:, ::2], self.layout, G_rz, dict(self.meta))
+        dz = None if self.G_rz_dz is None else self.G_rz_dz[:, ::2]
+        return StrainModel(self.azimuth[::2], self.G[:, ::2], self.layout, G_rz, dict(self.meta), dz)
 
 
 def interpolation_error(model: StrainModel) -> float:

@@ -70,6 +70,7 @@ def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
         ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:n_fast], v[:n_fast], w[:n_fast], dt[:n_fast])
         best = min(best, time.perf_counter() - t0)
     us_fast = best / n_fast * 1e6
+    run_filterpy_reference(ukf, x0, P0, cw0, z[:2], v[:2], w[:2], dt[:2])  # JIT warm-up of the point model
     t0 = time.perf_counter()
     run_filterpy_reference(ukf, x0, P0, cw0, z[:n_fp], v[:n_fp], w[:n_fp], dt[:n_fp])
     us_fp = (time.perf_counter() - t0) / n_fp * 1e6

@@ -6,7 +6,8 @@ and reports: ANEES of the five loads per time step averaged over runs with the f
 the 95 % band χ²(5M)/M, the overall ANEES, the average NIS per gauge with its band, the innovation
 whiteness (normalised autocorrelation at lags 1..20 against ±1.96/√K) and the 2σ coverage per load.
 With ``--truth-model reference`` the same statistics show the model mismatch of the realistic simulator.
-Without ``--config`` the twin experiment runs with ``model_error_rms = 0`` (the twin has no model error).
+Without ``--config`` the twin experiment runs with ``model_error_rms = 0`` and no gauge-position states (the
+twin has neither model error nor gauge-position errors).
 """
 
 from __future__ import annotations
@@ -100,8 +101,9 @@ def run(args) -> int:
 
     cfg = load_replay_config(args.config, args.shapes)
     if args.config is None and args.truth_model == "reduced":
-        # the twin has no model error: test the filter's own statistics (documented)
-        cfg = replace(cfg, ukf=cfg.ukf.replace(model_error_rms=0.0))
+        # the twin has no model error and no gauge-position errors: test the filter's own statistics
+        # (with the position consider states the filter is conservative there: ANEES 3.3 measured)
+        cfg = replace(cfg, ukf=cfg.ukf.replace(model_error_rms=0.0, position_states=False))
     with _progress.bar(args.runs, "consistency", unit="run") as b:
         res = study(args.scenario, args.runs, args.duration, args.truth_model, cfg, args.keep,
                     progress=lambda i, n: b.update(1))

@@ -109,14 +109,22 @@ def ring_study(progress=None, cache=True) -> FEResults:
 
 def estimator_strain_model(progress=None, cache=True) -> StrainModel:
     """The estimator's strain observation model: the ring study's gauge strain per unit radial and axial
-    ball load (direction-resolved, ε_g = Σ_n G_r,g(ψ_n) Q_r,n + G_z,g(ψ_n) Q_z,n), nominal gauge positions.
+    ball load (direction-resolved, ε_g = Σ_n G_r,g(ψ_n) Q_r,n + G_z,g(ψ_n) Q_z,n) at the nominal gauge
+    positions, and its derivative with respect to the gauges' axial position (central difference over
+    ±GAUGE_DZ, from extra gauge rows of the same FE solve) for the gauge-position states.
     ``G`` (the strain per unit load along the row's nominal contact angle) is kept for the simpler model."""
-    res, srz = run_study(_fe.RingGeometry(), ring_study_settings(), progress=progress, cache=cache)
+    g = _fe.default_gauges(_fe.hbu3_raceways())
+    n = g.shape[0]
+    gz = np.concatenate([g, g + [0, -GAUGE_DZ], g + [0, GAUGE_DZ]])
+    res, srz = run_study(_fe.RingGeometry(), ring_study_settings(), gauges=gz, progress=progress, cache=cache)
     if srz is None:
         raise ValueError(f"{cache_dir()}: cached ring study without the direction-resolved strain; "
                          f"delete the cache to recompute it")
-    layout = default_layout_from(res.gauges)
-    return StrainModel(res.strain_azimuth, res.strain, layout, srz, {"source": "ring study, direction-resolved"})
+    layout = default_layout_from(res.gauges[:n])
+    d_dz = (srz[..., 2 * n:] - srz[..., n:2 * n]) / (2 * GAUGE_DZ)
+    return StrainModel(res.strain_azimuth, res.strain[..., :n], layout, np.ascontiguousarray(srz[..., :n]),
+                       {"source": "ring study, direction-resolved, axial derivative over ±1 mm"},
+                       np.ascontiguousarray(d_dz))
 
 
 def _reference_gauges() -> np.ndarray:

@@ -18,10 +18,12 @@ from flexbearing.replay._ringfile import default_ring_model
 
 
 @pytest.fixture(scope="module")
-def meas(ring_fe):
+def meas(fe_cache):
+    """The estimator's model: M = 6, direction-resolved strain with its axial derivative."""
     from flexbearing.replay import _truth
 
-    sm = StrainModel(ring_fe.strain_azimuth, ring_fe.strain, _truth.default_layout_from(ring_fe.gauges))
+    sm = _truth.estimator_strain_model()
+    assert sm.G_rz is not None and sm.G_rz_dz is not None
     return StrainMeasurement(ball_set(hbu3()), default_ring_model().truncated(6), sm)
 
 
@@ -48,7 +50,7 @@ def _data(ukf, K, seed, masked=True):
 
 
 def test_fast_path_equals_filterpy(meas):
-    cfg = BearingUKFConfig(gate="off", tol=1e-9, gauge_errors="estimate")
+    cfg = BearingUKFConfig(gate="off", tol=1e-9, gauge_errors="estimate", position_mode="estimate")
     ukf = BearingUKF(meas, cfg, theta="series")
     x0, z, valid, speed, dt = _data(ukf, 40, 1)
     _, P0, cw0 = ukf.initial(x0[:2], x0[ukf.layout.loads])
@@ -69,7 +71,7 @@ def test_kernel_equals_numpy_ukf(meas):
     """One block of the compiled filter equals the generic UKF with the single-point model."""
     from flexbearing.estimator._ukf import UKFSettings, run_ukf
 
-    ukf = BearingUKF(meas, BearingUKFConfig(gate="off", tol=1e-10), theta="series")
+    ukf = BearingUKF(meas, BearingUKFConfig(gate="off", tol=1e-10, position_mode="estimate"), theta="series")
     x0, z, valid, speed, dt = _data(ukf, 25, 2)
     _, P0, cw = ukf.initial(x0[:2], x0[ukf.layout.loads])
     P0 = P0 * 0.05
@@ -117,6 +119,29 @@ def test_acquisition_finds_the_cage_phases(meas):
     assert np.all(np.abs(err) < 0.03 * T), err  # 0.7°; the UKF starts with σ = T/24
     # offsets of 3 µε (drawn) are confounded with the loads over one window: within the UKF's initial 1σ
     assert np.all(np.abs(a.loads - x0[ukf.layout.loads]) < [500, 500, 500, 50, 50])
+
+
+def test_single_point_model_equals_numpy(meas):
+    """hx of one state = the NumPy flexible inverse at its loads, direction-resolved strain with the axial
+    gauge shifts, gains and offsets (eqs. 1–19 and the observation model)."""
+    from flexbearing.model._flexible import solve_flexible
+
+    ukf = BearingUKF(meas, BearingUKFConfig(gain_states=True, tol=1e-10), theta="series")
+    lay = ukf.layout
+    assert lay.position and lay.gain and lay.bias
+    rng = np.random.default_rng(9)
+    x, _, cw = ukf.initial([0.11, -0.07], [4900.0, -700.0, -2000.0, -100.0, 1000.0])
+    G = ukf.n_gauges
+    x[lay.i_bias:lay.i_bias + G] = rng.normal(0, 5e-6, G)
+    x[lay.i_gain:lay.i_gain + G] = rng.normal(0, 0.02, G)
+    x[lay.i_position:lay.i_position + G] = rng.normal(0, 0.3e-3, G)
+    z = ukf.hx_point(x, cw)
+    sol, fs = solve_flexible(meas.balls, meas.ring, x[lay.loads], x[lay.cage])
+    ref = meas.strain_of(fs.state, 1 + x[lay.i_gain:lay.i_gain + G], x[lay.i_bias:lay.i_bias + G],
+                         x[lay.i_position:lay.i_position + G])
+    assert np.abs(z - ref).max() < 1e-9 * np.abs(ref).max()
+    _, d, _ = ukf.solve_point(x, cw)
+    assert np.allclose(d, sol.displacement, rtol=0, atol=1e-12)
 
 
 def test_config_errors():
