@@ -145,6 +145,16 @@ class BearingUKFConfig:
     gate: str = "per_gauge"
     #: χ² probability of the gate thresholds [-] (0.9999: one false rejection per 10⁴ tests).
     gate_probability: float = 0.9999
+    #: If the per-gauge gate would reject more than this fraction of the gauges of a sample, it is a load
+    #: change (maneuver), not outliers: all are kept, the joint gate is skipped and the load covariance
+    #: gets ``maneuver_boost`` times its process noise (counted as ``maneuvers``). A sample whose joint NIS
+    #: fails with no single gauge rejected is a maneuver too (consistent disagreement of all gauges).
+    maneuver_fraction: float = 0.5
+    #: A gauge rejected by the per-gauge gate on this many consecutive samples is taken back (a persistent
+    #: disagreement is a load change or a model error, not an outlier; a dead gauge is masked by the reader).
+    reject_run_max: int = 20
+    #: Process-noise multiplier of the load block on a maneuver sample [-].
+    maneuver_boost: float = 1.0e4
     #: Convergence tolerance of the flexible solve: Σ|ΔQ_n| of the last step [N].
     tol: float = 1e-2
     #: Maximum Newton steps per flexible solve.
@@ -329,10 +339,12 @@ class BlockResult(NamedTuple):
     rejected: np.ndarray
     #: Innovation normalised by sqrt(S_gg) of every candidate gauge (K, G), NaN elsewhere.
     innov_norm: np.ndarray
-    #: Cholesky fallbacks, flexible solves not converged, chord fallbacks to Newton (this block).
+    #: Cholesky fallbacks, flexible solves not converged, chord fallbacks to Newton, maneuver samples
+    #: (this block).
     n_sqrt_fallback: int
     n_unconverged: int
     n_chord_fallback: int
+    n_maneuver: int
 
 
 # ----------------------------------------------------------------------------------------- numba core
@@ -378,7 +390,9 @@ def _wrap(a, T):
 
 
 @nb.njit(cache=True, fastmath=False)
-def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gate_mode, thr1, thrm, tol,
+def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gate_mode, thr1,
+               thrm, man_frac,
+               man_boost, tol,
                max_iter, chord_max, eig_floor, consts, row, coef, M, m0, K, scoef, use_tab, tab, rz,
                o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn, counters):
     """Run the UKF over K samples in place (x, P, cw updated). See the module docstring."""
@@ -461,6 +475,7 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
     n_fb = 0
     n_unc = 0
     n_chord_fb = 0
+    n_man = 0
     Kk = z.shape[0]
     for k in range(Kk):
         # ---------------- predict (closed form of the linear process model)
@@ -657,14 +672,30 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
         for a in range(m):
             nu[a] = z[k, idx[a]] - zp[a]
             o_inn[k, idx[a]] = nu[a] / math.sqrt(S[a, a])
+        maneuver = False
         if m > 0 and gate_mode == 2:
             keep = 0
+            n_fail = 0
             for a in range(m):
+                g = idx[a]
                 if nu[a] * nu[a] / S[a, a] <= thr1:
+                    rej_run[g] = 0
+                elif rej_run[g] >= run_max:
+                    maneuver = True  # disagrees for too long to be an outlier: a load change
+                else:
+                    n_fail += 1
+            if n_fail > man_frac * m:
+                # most gauges disagree at once: a load change (maneuver), not outliers; keep them all
+                maneuver = True
+                n_fail = 0
+            for a in range(m):
+                g = idx[a]
+                if n_fail > 0 and nu[a] * nu[a] / S[a, a] > thr1 and rej_run[g] < run_max:
+                    o_rej[k, g] = True
+                    rej_run[g] += 1
+                else:
                     pos[keep] = a
                     keep += 1
-                else:
-                    o_rej[k, idx[a]] = True
             if keep != m:
                 for a in range(keep):  # pos is increasing: compact rows, then columns, in place
                     p = pos[a]
@@ -705,7 +736,14 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
                 logdet = np.linalg.slogdet(Sm[:m, :m])[1]
             o_nis[k] = nis
             o_ld[k] = logdet
-            if gate_mode >= 1 and nis > thrm[m]:
+            n_rej = 0
+            for g in range(G):
+                if o_rej[k, g]:
+                    n_rej += 1
+            if gate_mode >= 1 and nis > thrm[m] and not maneuver and gate_mode == 2 and n_rej == 0:
+                # every gauge plausible alone, jointly not: a consistent load change, not an outlier
+                maneuver = True
+            if gate_mode >= 1 and nis > thrm[m] and not maneuver:
                 o_gated[k] = True
             else:
                 updated = True
@@ -755,6 +793,10 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
                         v = PFF[j, l] - acc
                         PFF[j, l] = v
                         PFF[l, j] = v
+        if maneuver:
+            n_man += 1
+            for j in range(5):  # let the loads follow: extra process noise on the load block
+                P[i_d + j, i_d + j] += qd[i_d + j] * dt[k] * man_boost
         # ---------------- outputs
         for j in range(n):
             o_x[k, j] = x[j]
@@ -768,6 +810,7 @@ def _ukf_block(x, P, cw, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gat
     counters[0] += n_fb
     counters[1] += n_unc
     counters[2] += n_chord_fb
+    counters[3] += n_man
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -881,7 +924,9 @@ class BearingUKF:
                               lay.ratio.start, lay.n_nonlinear, int(config.gauge_errors == "consider"),
                               lay.i_position, int(config.position_mode == "consider")],
                              dtype=np.int64)
-        self.counters = np.zeros(3, dtype=np.int64)
+        self.counters = np.zeros(4, dtype=np.int64)
+        #: Consecutive per-gauge rejections so far, per gauge (carried across blocks).
+        self.rej_run = np.zeros(self.n_gauges, dtype=np.int64)
 
     # -- state ------------------------------------------------------------------------------------
     def initial(self, cage, loads=None, bias=None, delta=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -891,6 +936,7 @@ class BearingUKF:
         The warm start (δ_D, modal coordinates) of the flexible inverse starts at ``delta`` (default 0).
         """
         cfg, lay = self.config, self.layout
+        self.rej_run[:] = 0
         x = np.zeros(lay.n)
         x[lay.cage] = (np.asarray(cage, float) + 0.5 * self.period) % self.period - 0.5 * self.period
         if loads is not None:
@@ -947,15 +993,17 @@ class BearingUKF:
         o_used = np.zeros((Kk, G), dtype=np.bool_)
         o_rej = np.zeros((Kk, G), dtype=np.bool_)
         o_inn = np.empty((Kk, G))
-        cnt = np.zeros(3, dtype=np.int64)
+        cnt = np.zeros(4, dtype=np.int64)
         gm = GATE_MODES.index(cfg.gate if gate is None else gate)
-        _ukf_block(x, P, cw, z, valid, speed, dt, self.q, self.rdiag, self.rho, self.period, self._lay,
-                   self.weights, gm, self.thr1, self.thrm, cfg.tol, cfg.max_iter, cfg.chord_max, cfg.eig_floor,
+        _ukf_block(x, P, cw, self.rej_run, cfg.reject_run_max, z, valid, speed, dt, self.q, self.rdiag, self.rho,
+                   self.period, self._lay,
+                   self.weights, gm, self.thr1, self.thrm, cfg.maneuver_fraction, cfg.maneuver_boost, cfg.tol,
+                   cfg.max_iter, cfg.chord_max, cfg.eig_floor,
                    *self.fast.model_arrays, o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used,
                    o_rej, o_inn, cnt)
         self.counters += cnt
         return BlockResult(o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
-                           int(cnt[0]), int(cnt[1]), int(cnt[2]))
+                           int(cnt[0]), int(cnt[1]), int(cnt[2]), int(cnt[3]))
 
     def _window_residual(self, delta, theta0, adv, z, valid, bias=None):
         """Whitened residuals (H, K, G) of z − h(δ_h, θ0_h + adv_k) − b_h for H hypotheses (gains 0)."""

@@ -360,6 +360,7 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
         "anis_per_dof": nis_sum / nis_dof if nis_dof else None,
         "gated_samples": n_gated, "acquisitions": n_acq, "masked_gauges": masked,
         "n_sqrt_fallback": int(ukf.counters[0]), "n_unconverged": int(ukf.counters[1]),
+        "maneuvers": int(ukf.counters[3]),
         "config": config.ukf.to_dict(),
     }
     return out

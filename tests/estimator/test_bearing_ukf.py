@@ -153,3 +153,30 @@ def test_config_errors():
         BearingUKFConfig(gate="sometimes")
     with pytest.raises(ValueError, match="cannot both be 0"):
         BearingUKFConfig(noise_rms=0.0, model_error_rms=0.0)
+
+
+def test_load_step_is_a_maneuver_not_an_outlier(meas):
+    """A 2 kN step in Fx makes every gauge disagree at once: kept (maneuver), not gated; the filter follows.
+    A spike on one gauge is still rejected (test_per_gauge_gate_drops_a_spike)."""
+    ukf = BearingUKF(meas, BearingUKFConfig(gate="per_gauge"), theta="series")
+    lay = ukf.layout
+    x0, z, valid, speed, dt = _data(ukf, 200, 6, masked=False)
+    xs = x0.copy()
+    cw = ukf.initial(x0[:2], x0[lay.loads])[2]
+    xs[lay.loads.start] += 2000.0
+    for k in range(100, 200):  # the same strain model, loads stepped by +2 kN Fx at sample 100
+        xs = ukf.fx_point(xs, dt[k], speed[k]) if k > 100 else xs
+    _, P0, cw = ukf.initial(x0[:2], x0[lay.loads])
+    z2 = z.copy()
+    xt = x0.copy()
+    rng = np.random.default_rng(11)
+    for k in range(200):
+        xt = ukf.fx_point(xt, dt[k], speed[k])
+        if k == 100:
+            xt[lay.loads.start] += 2000.0
+        if k >= 100:
+            z2[k] = ukf.hx_point(xt, cw) + rng.normal(0, 1e-6, ukf.n_gauges)
+    r = ukf.run_block(x0.copy(), P0 * 0.05, cw, z2, valid, speed, dt)
+    assert r.n_maneuver > 0
+    assert not r.gated[100:110].all()
+    assert abs(r.loads[-1, 0] - xt[lay.loads.start]) < 300.0
