@@ -261,6 +261,9 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
     it = 0
     conv = False
     have_step = False
+    nb = 2 * N if not chord else 1  # the stacked Jacobian factors (Newton only)
+    Lm = np.zeros((nu, nb))
+    Rm = np.zeros((nb, nu))
     for pss in range(max_iter + 1):
         _displacement_terms(d, Cs, Sn, consts, dr0, dz0)
         for i in range(5):
@@ -269,12 +272,6 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
             rhs[5 + i] = c[i]
         for g in range(n_g):
             eps[g] = 0.0
-        if not chord:
-            for i in range(nu):
-                for j in range(nu):
-                    Jm[i, j] = 0.0
-            for i in range(n_sh):
-                Jm[5 + i, 5 + i] = 1.0
         dsum = 0.0
         for n in range(N):
             ur = 0.0
@@ -285,6 +282,12 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
             sd = math.hypot(d_r, d_z)
             dn = sd - A[n]
             if dn <= 0.0:
+                if not chord:  # an unloaded ball adds nothing to the Jacobian
+                    for i in range(nu):
+                        Lm[i, 2 * n] = 0.0
+                        Lm[i, 2 * n + 1] = 0.0
+                        Rm[2 * n, i] = 0.0
+                        Rm[2 * n + 1, i] = 0.0
                 continue
             root = math.sqrt(dn)
             q_n = Kn[n] * dn * root
@@ -326,31 +329,47 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
                 ddz = step[2] + k3 * step[3] + k4 * step[4]
                 dsum += abs(dQ * (n_r * ddr + n_z * ddz))
             if not chord:
+                # J = diag(0, I) + Σ_n L_n R_n with L_n = [Jᵀ; −Θ_n wᵀ] (nu × 2) and R_n = K2 D_n,
+                # D_n = [[J_r, −φ_nᵀ], [J_z, 0]] (2 × nu): stacked over the balls, one matrix product
                 q_s = q_n / sd
                 krr = dQ * n_r * n_r + q_s * n_z * n_z
                 kzz = dQ * n_z * n_z + q_s * n_r * n_r
                 krz = (dQ - q_s) * n_r * n_z
-                jr = (j0, j1, 0.0, j3, j4)
-                jz = (0.0, 0.0, 1.0, k3, k4)
-                for j in range(5):
-                    ar = krr * jr[j] + krz * jz[j]  # (K2 J)_r
-                    az = krz * jr[j] + kzz * jz[j]  # (K2 J)_z
-                    for i in range(5):
-                        Jm[i, j] += jr[i] * ar + jz[i] * az
-                    wa = wr[n] * ar + wz[n] * az
-                    for i in range(n_sh):
-                        Jm[5 + i, j] -= T[n, i] * wa
-                wcr = wr[n] * krr + wz[n] * krz  # wᵀ K2 e_r
-                for i in range(5):
-                    gi = -(jr[i] * krr + jz[i] * krz)
-                    for j in range(n_sh):
-                        Jm[i, 5 + j] += gi * Phi[n, j]
+                a = 2 * n
+                b = a + 1
+                Lm[0, a] = j0
+                Lm[1, a] = j1
+                Lm[2, a] = 0.0
+                Lm[3, a] = j3
+                Lm[4, a] = j4
+                Lm[0, b] = 0.0
+                Lm[1, b] = 0.0
+                Lm[2, b] = 1.0
+                Lm[3, b] = k3
+                Lm[4, b] = k4
                 for i in range(n_sh):
-                    ti = T[n, i] * wcr
-                    for j in range(n_sh):
-                        Jm[5 + i, 5 + j] += ti * Phi[n, j]
+                    Lm[5 + i, a] = -T[n, i] * wr[n]
+                    Lm[5 + i, b] = -T[n, i] * wz[n]
+                # R rows: K2 @ D
+                Rm[a, 0] = krr * j0
+                Rm[a, 1] = krr * j1
+                Rm[a, 2] = krz
+                Rm[a, 3] = krr * j3 + krz * k3
+                Rm[a, 4] = krr * j4 + krz * k4
+                Rm[b, 0] = krz * j0
+                Rm[b, 1] = krz * j1
+                Rm[b, 2] = kzz
+                Rm[b, 3] = krz * j3 + kzz * k3
+                Rm[b, 4] = krz * j4 + kzz * k4
+                for i in range(n_sh):
+                    Rm[a, 5 + i] = -krr * Phi[n, i]
+                    Rm[b, 5 + i] = -krz * Phi[n, i]
         for k in range(5):
             Fout[k] = rhs[k] + Ft[k]
+        if not chord:
+            Jm[:, :] = np.dot(Lm, Rm)
+            for i in range(n_sh):
+                Jm[5 + i, 5 + i] += 1.0
         if have_step and dsum <= tol:
             conv = True
             break
