@@ -155,8 +155,8 @@ class BearingUKFConfig:
     reject_run_max: int = 20
     #: Process-noise multiplier of the load block on a maneuver sample [-].
     maneuver_boost: float = 1.0e4
-    #: Convergence tolerance of the flexible solve: Σ|ΔQ_n| of the last step [N].
-    tol: float = 1e-2
+    #: Convergence tolerance of the flexible solve: Σ|ΔQ_n| of the last step [N] (0.1 N ≈ 0.015 µε).
+    tol: float = 0.1
     #: Maximum Newton steps per flexible solve.
     max_iter: int = 30
     #: Maximum chord steps before a sigma point falls back to Newton.
@@ -426,6 +426,10 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     perm0 = np.zeros(nu_, dtype=np.int64)
     rhs = np.zeros(nu_)
     step = np.zeros(nu_)
+    first_step = np.zeros(nu_)
+    scratch_first = np.zeros(nu_)
+    u_plus = np.zeros(nu_)
+    plus_ok = False
     dw = np.zeros(5)
     d_mean = np.zeros(5)
     L = np.zeros((n, n))
@@ -555,7 +559,7 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                         for j in range(n_sh):
                             c[j] = cw[5 + j]
                         it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, True, Phi, T, Cs, Sn, consts, J,
-                                                perm, rhs, step, dr0, dz0, Gi, eps, Fp)
+                                                perm, rhs, step, dr0, dz0, Gi, eps, Fp, first_step)
                         if not ok:
                             n_unc += 1
                         for j in range(5):
@@ -569,12 +573,28 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                             for l in range(nu_):
                                 J0[j, l] = J[j, l]
                     else:
-                        for j in range(5):
-                            dw[j] = d_mean[j]
-                        for j in range(n_sh):
-                            c[j] = c_mean[j]
+                        if sgn_i == 1 and plus_ok:
+                            # start the − point at u₊ − 2a (a: first-order part of the + point's move):
+                            # first- and second-order errors cancel, the chord needs fewer steps
+                            for j in range(5):
+                                dw[j] = u_plus[j] - 2.0 * first_step[j]
+                            for j in range(n_sh):
+                                c[j] = u_plus[5 + j] - 2.0 * first_step[5 + j]
+                        else:
+                            for j in range(5):
+                                dw[j] = d_mean[j]
+                            for j in range(n_sh):
+                                c[j] = c_mean[j]
                         it, ok = _inverse_solve(dw, c, d, chord_max, tol, True, False, Phi, T, Cs, Sn, consts, J0,
-                                                perm0, rhs, step, dr0, dz0, Gi, eps, Fp)
+                                                perm0, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first)
+                        if sgn_i == 0:
+                            plus_ok = ok
+                            for j in range(5):
+                                u_plus[j] = dw[j]
+                            for j in range(n_sh):
+                                u_plus[5 + j] = c[j]
+                            for j in range(nu_):
+                                first_step[j] = scratch_first[j]
                         if not ok:
                             n_chord_fb += 1
                             for j in range(5):
@@ -582,7 +602,7 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                             for j in range(n_sh):
                                 c[j] = c_mean[j]
                             it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, False, Phi, T, Cs, Sn, consts,
-                                                    J, perm, rhs, step, dr0, dz0, Gi, eps, Fp)
+                                                    J, perm, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first)
                             if not ok:
                                 n_unc += 1
                     for g in range(n_out):
@@ -863,7 +883,7 @@ def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoe
     eps = np.zeros(G)
     Fp = np.zeros(5)
     _inverse_solve(d, c, F, max_iter, tol, False, False, Phi, T, Cs, Sn, consts, J, perm, rhs, np.zeros(nu_),
-                   dr0, dz0, Gi, eps, Fp)
+                   dr0, dz0, Gi, eps, Fp, np.zeros(nu_))
     cw[:5] = d
     cw[5:] = c
     return eps, d

@@ -238,7 +238,7 @@ def _flex_iterate(c, max_iter, tol, chord, Phi, T, dr0, dz0, consts, J, perm, rh
 
 @nb.njit(cache=True, fastmath=False)
 def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, consts, Jm, perm, rhs, step,
-                   dr0, dz0, Gi, eps, Fout):
+                   dr0, dz0, Gi, eps, Fout, first):
     """Solve the coupled flexible inverse for (δ_D, c) in place: loads F(δ_D, c) = ``Ft`` (eq. 12) and
     G(δ_D, c) = c − Σ_n Θ_n q_n = 0 (eqs. 13–19), the ball positions given (Cs, Sn, Φ, Θ); the gauge
     strains ``eps`` and loads ``Fout`` of the final point come out of the same pass (see _point_outputs).
@@ -250,7 +250,7 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
     ∂G/∂c = I + Σ Θ (wᵀ K2 e_r) φᵀ. Converged when the last step moves the contacts by Σ_n |Q'_n Δs_n| ≤
     ``tol`` [N] (measured in the pass at the new point, which also gives the outputs); at most ``max_iter``
     steps. ``factor_last`` (Newton): also factor the Jacobian built at the converged point (for chords).
-    Returns (steps, converged).
+    ``first`` (nu,) receives the change of u made by the first step. Returns (steps, converged).
     """
     Ri, zi, A, Kn, wr, wz = consts[1], consts[2], consts[5], consts[6], consts[7], consts[8]
     N = A.shape[0]
@@ -384,6 +384,9 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
             c[i] -= rhs[5 + i]
         for i in range(nu):
             step[i] = rhs[i]
+        if not have_step:
+            for i in range(nu):
+                first[i] = -rhs[i]
         have_step = True
         it += 1
     if conv and factor_last and not chord:
