@@ -1150,14 +1150,16 @@ def run_filterpy_reference(ukf: BearingUKF, x0, P0, cw0, z, valid, speed, dt):
     Same model, tuning and per-step data as :meth:`BearingUKF.run_block`: ``fx`` = :meth:`BearingUKF.fx_point`
     and ``hx`` = :meth:`BearingUKF.hx_point` one sigma point at a time (the compiled single-point model,
     flexible solve to ``config.tol`` warm-started from the solution at the prior mean); a masked gauge is
-    removed from z, hx and R for that step. Requires ``gate="off"`` and ``gauge_errors="estimate"``
-    (filterpy has neither a gate nor consider states). Returns (x (K, n), P (K, n, n), nis (K,)).
+    removed from z, hx and R for that step. Requires ``gate="off"``, ``gauge_errors="estimate"`` and
+    ``position_mode="estimate"`` (filterpy has neither a gate nor consider states). Returns (x (K, n), P (K, n, n), nis (K,)).
     """
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     cfg, lay = ukf.config, ukf.layout
-    if cfg.gate != "off" or (cfg.gauge_errors != "estimate" and (lay.bias or lay.gain)):
-        raise ValueError("the filterpy reference needs gate='off' and gauge_errors='estimate'")
+    if (cfg.gate != "off" or (cfg.gauge_errors != "estimate" and (lay.bias or lay.gain))
+            or (lay.position and cfg.position_mode != "estimate")):
+        raise ValueError("the filterpy reference needs gate='off', gauge_errors='estimate' and "
+                         "position_mode='estimate' (filterpy has no gate and no consider states)")
     n, G = lay.n, ukf.n_gauges
     per = ukf.period
     R = ukf.n_rows

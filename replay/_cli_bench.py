@@ -1,11 +1,12 @@
 """``flexbearing bench``: speed of the fast bearing UKF against the filterpy reference, same run, same data.
 
 Both filter the same segment of the shipped sample log (``recordings/rig-case-1.mcap``, or ``--log``) from
-the same acquired initial state, with the same model and tuning (gate off, offset/gain states estimated,
-as filterpy has neither a gate nor consider states). The fast path is timed over ``--samples`` samples
+the same acquired initial state, with the same model and tuning (gate off, offset and gauge-position states
+estimated, as filterpy has neither a gate nor consider states). The fast path is timed over ``--samples`` samples
 after a JIT warm-up; filterpy over ``--filterpy-samples``. ``realtime_factor`` = sample period / time per
 sample at the log's rate. ``threads``: the kernel is serial (one core). ``peak_rss_mb`` is this process's
-peak; ``peak_rss_mb_1h`` (a one-hour replay) is not measured yet and reported as null.
+peak; ``peak_rss_mb_1h`` is the peak memory of a child process replaying a one-hour log (``--hour``; the log
+is the sample log tiled on a continuous 2 kHz grid, estimates written to MCAP), else null.
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=2000, help="samples timed for the fast UKF (default 2000)")
     p.add_argument("--filterpy-samples", type=int, default=40, help="samples timed for filterpy (default 40)")
     p.add_argument("--theta", choices=("table", "series"), default="table", help="ring compliance evaluation")
+    p.add_argument("--hour", action="store_true", help="also replay a one-hour log (tiled from --log) in a "
+                   "child process and report its peak memory (takes about 20 min)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(handler=run)
     return p
@@ -50,7 +53,8 @@ def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
     from ._log import open_log
     from ._replay import ReplayConfig, build_ukf
 
-    cfg = ReplayConfig(ukf=BearingUKFConfig(shapes=shapes, gate="off", gauge_errors="estimate"), theta=theta)
+    cfg = ReplayConfig(ukf=BearingUKFConfig(shapes=shapes, gate="off", gauge_errors="estimate",
+                                         position_mode="estimate"), theta=theta)
     ukf = build_ukf(cfg)
     with open_log(log_path) as lg:
         blocks = list(lg.iter_blocks(t_end=(n_fast + 200) / lg.metadata.sample_rate_hz))
@@ -88,6 +92,9 @@ def run(args) -> int:
     if not log_path.exists():
         raise FileNotFoundError(f"{log_path}: no such file")
     res = bench(log_path, args.shapes, args.samples, args.filterpy_samples, args.theta)
+    if args.hour:
+        res["hour"] = hour_replay(log_path, 1.0)
+        res["peak_rss_mb_1h"] = res["hour"]["peak_rss_mb"]
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -97,5 +104,51 @@ def run(args) -> int:
     print(f"{'fast (compiled whole step)':<28}{res['ukf_us_per_sample']:12.1f}{res['realtime_factor']:14.2f}")
     print(f"{'filterpy reference':<28}{res['filterpy_us_per_sample']:12.1f}{res['filterpy_realtime_factor']:14.2f}")
     print(f"speedup {res['speedup']:.1f}x; peak RSS {res['peak_rss_mb']:.0f} MB; "
-          "1 h replay peak RSS: not measured")
+          f"1 h replay peak RSS: {res['peak_rss_mb_1h']:.0f} MB" if res["peak_rss_mb_1h"] is not None
+          else "1 h replay peak RSS: not measured (--hour)")
     return 0
+
+
+def build_hour_log(src, out, hours: float) -> int:
+    """A long log: the strain and shaft samples of ``src`` tiled on a continuous time grid (the splices make
+    the estimates meaningless; memory and speed are what it measures). Returns the number of samples."""
+    import numpy as np
+
+    from ._log import StrainLogWriter, open_log
+
+    with open_log(src) as lg:
+        meta = lg.metadata
+        blocks = list(lg.iter_blocks())
+    z = np.concatenate([b.strain for b in blocks])
+    ang = np.concatenate([b.shaft_angle for b in blocks])
+    spd = np.concatenate([b.shaft_speed for b in blocks])
+    fs = meta.sample_rate_hz
+    n_total = int(round(hours * 3600 * fs))
+    with StrainLogWriter(out, meta) as w:
+        k = 0
+        while k < n_total:
+            n = min(z.shape[0], n_total - k)
+            t0 = k / fs
+            w.write_strain(t0, z[:n])
+            w.write_shaft(t0, (ang[:n] + spd[0] * t0) % (2 * np.pi), spd[:n])
+            k += n
+    return n_total
+
+
+def hour_replay(src, hours: float = 1.0) -> dict:
+    """Replay a ``hours``-long tiled log in a child process: its peak RSS [MB], wall time, samples."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "long.mcap"
+        n = build_hour_log(src, log, hours)
+        t0 = time.perf_counter()
+        out = subprocess.run([sys.executable, "-m", "flexbearing.replay.cli", "replay", str(log), "--out",
+                              str(Path(tmp) / "est.mcap"), "--json"], capture_output=True, text=True, check=True)
+        wall = time.perf_counter() - t0
+        rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+        r = json.loads(out.stdout)
+    return {"hours": hours, "samples": n, "peak_rss_mb": rss, "wall_s": wall, "us_per_sample": r["us_per_sample"],
+            "acquisitions": r["acquisitions"]}
