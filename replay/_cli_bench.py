@@ -103,9 +103,9 @@ def run(args) -> int:
     print(f"{'path':<28}{'us/sample':>12}{'x real time':>14}")
     print(f"{'fast (compiled whole step)':<28}{res['ukf_us_per_sample']:12.1f}{res['realtime_factor']:14.2f}")
     print(f"{'filterpy reference':<28}{res['filterpy_us_per_sample']:12.1f}{res['filterpy_realtime_factor']:14.2f}")
-    print(f"speedup {res['speedup']:.1f}x; peak RSS {res['peak_rss_mb']:.0f} MB; "
-          f"1 h replay peak RSS: {res['peak_rss_mb_1h']:.0f} MB" if res["peak_rss_mb_1h"] is not None
-          else "1 h replay peak RSS: not measured (--hour)")
+    hour = (f"{res['peak_rss_mb_1h']:.0f} MB" if res["peak_rss_mb_1h"] is not None
+            else "not measured (--hour)")
+    print(f"speedup {res['speedup']:.1f}x; peak RSS {res['peak_rss_mb']:.0f} MB; 1 h replay peak RSS: {hour}")
     return 0
 
 
