@@ -21,7 +21,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     log = subparsers.add_parser(
         "log", help="inspect and export strain logs (MCAP)",
         description="Inspect and export flexbearing strain logs (MCAP, see docs/log-format.md).")
-    sub = log.add_subparsers(dest="log_command", metavar="{info,export}")
+    sub = log.add_subparsers(dest="log_command", metavar="{info,export,strip-truth}")
     sub.required = True
 
     info = sub.add_parser(
@@ -49,7 +49,34 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     export.add_argument("--recover", action="store_true",
                         help="read a truncated/unfinished or damaged file as far as possible")
     export.set_defaults(handler=cmd_log_export)
+
+    strip = sub.add_parser(
+        "strip-truth", help="copy a log without its truth topics (as a real log would be)",
+        description="Copy the /strain and /shaft samples and the metadata of a simulated log, without the "
+                    "/truth/* topics and the truth record, written atomically: what a real instrumented "
+                    "bearing would log. Strain is copied in m/m with the original sample times.")
+    strip.add_argument("file", metavar="FILE", help="strain log (.mcap)")
+    strip.add_argument("out", metavar="OUT", help="output log (.mcap)")
+    strip.set_defaults(handler=cmd_log_strip)
     return log
+
+
+def cmd_log_strip(args) -> int:
+    from ._log import StrainLogWriter, open_log
+
+    try:
+        with open_log(args.file) as lg:
+            info = lg.info()
+            with StrainLogWriter(args.out, lg.metadata, time_origin_ns=info.time_origin_ns or 0) as w:
+                for tb in lg.iter_topic("/strain"):
+                    w.write_strain(0.0, tb.data["strain"], sample_times_s=tb.t)
+                for tb in lg.iter_topic("/shaft"):
+                    w.write_shaft(0.0, tb.data["angle_rad"], tb.data["speed_rad_s"], sample_times_s=tb.t)
+    except LogError as e:
+        print(f"flexbearing log strip-truth: error: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {args.out} without truth topics")
+    return 0
 
 
 def _format_info(d: dict) -> str:

@@ -70,16 +70,13 @@ def test_truth_is_never_read(replayed, tmp_path):
     """A copy of the log without the truth topics gives the same estimates, and the accuracy recomputed from
     --csv against `log export` equals the replay's own report."""
     from flexbearing.replay._accuracy import accuracy_from_csv
-    from flexbearing.replay._log import StrainLogWriter, open_log
+    from flexbearing.replay._log import open_log
 
     res, _, csv_path = replayed
     bare = tmp_path / "bare.mcap"
-    with open_log(REC / "rig-case-1.mcap") as lg, StrainLogWriter(bare, lg.metadata,
-                                                                   time_origin_ns=lg.info().time_origin_ns) as w:
-        for tb in lg.iter_topic("/strain"):
-            w.write_strain(0.0, tb.data["strain"], sample_times_s=tb.t)
-        for tb in lg.iter_topic("/shaft"):
-            w.write_shaft(0.0, tb.data["angle_rad"], tb.data["speed_rad_s"], sample_times_s=tb.t)
+    assert main(["log", "strip-truth", str(REC / "rig-case-1.mcap"), str(bare)]) == 0
+    with open_log(bare) as lg:
+        assert not lg.info().has_truth
     csv2 = tmp_path / "bare.csv"
     truth = tmp_path / "truth.csv"
     assert main(["replay", str(bare), "--csv", str(csv2)]) == 0
