@@ -75,7 +75,7 @@ import numpy as np
 from flexbearing.model._kinematics import nominal_cage_ratio
 from flexbearing.model._measurement import StrainMeasurement
 
-from ._fast_h import FastStrainMeasurement, _geometry, _inverse_solve
+from ._fast_h import FastStrainMeasurement, _geometry, _geometry_arrays, _inverse_solve
 
 log = logging.getLogger("flexbearing.estimator")
 
@@ -408,13 +408,7 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     N = consts.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
     # scratch
-    Phi = np.zeros((N, n_sh))
-    T = np.zeros((N, n_sh))
-    Cs = np.zeros(N)
-    Sn = np.zeros(N)
-    Gi = np.zeros((N, scoef.shape[2]))
-    four = np.zeros(2 * K + 1)
-    phi_tmp = np.zeros(n_sh + 1)
+    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[2], K)
     dr0 = np.zeros(N)
     dz0 = np.zeros(N)
     c = np.zeros(n_sh)
@@ -864,13 +858,7 @@ def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoe
     N = consts.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
     G = scoef.shape[2] // 2 if rz else scoef.shape[2]  # outputs: G strains (and G axial derivatives)
-    Phi = np.zeros((N, n_sh))
-    T = np.zeros((N, n_sh))
-    Cs = np.zeros(N)
-    Sn = np.zeros(N)
-    Gi = np.zeros((N, scoef.shape[2]))
-    four = np.zeros(2 * K + 1)
-    phi_tmp = np.zeros(n_sh + 1)
+    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[2], K)
     dr0 = np.zeros(N)
     dz0 = np.zeros(N)
     nu_ = 5 + n_sh

@@ -90,6 +90,14 @@ def _geometry(cage_r, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs,
 
 
 @nb.njit(cache=True, fastmath=False)
+def _geometry_arrays(N, n_sh, n_col, K):
+    """Scratch of :func:`_geometry` for N balls: Φ, Θ (N, n_sh), cos ψ, sin ψ (N,), strain influence
+    (N, n_col), Fourier terms (2K+1,), shape terms (n_sh+1,)."""
+    return (np.zeros((N, n_sh)), np.zeros((N, n_sh)), np.zeros(N), np.zeros(N), np.zeros((N, n_col)),
+            np.zeros(2 * K + 1), np.zeros(n_sh + 1))
+
+
+@nb.njit(cache=True, fastmath=False)
 def _cell(psi, n):
     """Interval j and local coordinate t of azimuth ``psi`` on a uniform periodic grid of n cells."""
     u = (psi / (2.0 * math.pi / n)) % n
@@ -456,13 +464,7 @@ def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef
     loads = np.zeros((n_sig, 5))
     c_out = np.zeros((n_sig, n_sh))
     iters = np.zeros(n_sig, dtype=np.int64)
-    Phi = np.zeros((N, n_sh))
-    T = np.zeros((N, n_sh))
-    Cs = np.zeros(N)
-    Sn = np.zeros(N)
-    Gi = np.zeros((N, n_col))
-    four = np.zeros(2 * K + 1)
-    phi_tmp = np.zeros(n_sh + 1)
+    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, n_col, K)
     dr0 = np.zeros(N)
     dz0 = np.zeros(N)
     nr = np.zeros(N)
