@@ -89,7 +89,8 @@ def format_summary(res: dict) -> str:
              f"estimator:      {res['estimator']} (M = {res['shapes']})",
              f"samples:        {res['n_samples']} ({res['duration_s']:.3f} s)",
              f"wall time:      {res['wall_s']:.2f} s ({res['realtime_factor']:.1f}x real time, "
-             f"{res['us_per_sample']:.1f} us/sample)"]
+             f"{res['us_per_sample']:.1f} us/sample; the filter alone {res['filter_us_per_sample']:.1f} us/sample, "
+             f"the rest is reading, acquisition and the first run's compilation)"]
     if res.get("anis") is not None:
         lines.append(f"average NIS:    {res['anis']:.2f} ({res['anis_per_dof']:.2f} per gauge)")
     lines.append(f"gated samples:  {res['gated_samples']}; acquisitions: {res['acquisitions']}")

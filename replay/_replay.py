@@ -242,6 +242,7 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
                    if "/truth/displacement" in topics else None)
         acc = _Acc()
         n_samples = 0
+        t_filter = 0.0
         nis_sum = 0.0
         nis_dof = 0
         n_nis = 0
@@ -294,7 +295,9 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
             for b, sp in todo:
                 dt = np.r_[period if t_prev is None else b.t[0] - t_prev, np.diff(b.t)]
                 t_prev = float(b.t[-1])
+                tf = time.perf_counter()
                 r = ukf.run_block(x, P, cw, b.strain, b.valid, sp, dt)
+                t_filter += time.perf_counter() - tf
                 n = b.t.size
                 n_samples += n
                 sd = np.sqrt(np.maximum(np.einsum("kii->ki", r.P_loads), 0.0))
@@ -353,6 +356,7 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
         "duration_s": dur, "burn_in_s": (burn_end - t0_first) if burn_end is not None else None,
         "wall_s": wall, "realtime_factor": dur / wall if wall > 0 else None,
         "us_per_sample": wall / n_samples * 1e6 if n_samples else None,
+        "filter_us_per_sample": t_filter / n_samples * 1e6 if n_samples else None,
         "accuracy": acc.result() if has_truth else None,
         "anees": acc.nees_sum / acc.nees_n if acc.nees_n else None,
         "anees_delta": acc.nd_sum / acc.nd_n if acc.nd_n else None,
