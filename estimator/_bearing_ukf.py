@@ -1,18 +1,22 @@
-r"""The bearing UKF: displacement, cage phases and gauge errors from strain, compiled whole-step (numba).
+r"""The bearing UKF: loads, cage phases and gauge errors from strain, compiled whole-step (numba).
 
-State (this order; the order matters for speed, see below), n = 2R + 5 + (G if bias) + (G if gain):
+State (this order; the order matters for speed, see below), n = 2R + 5 + G·(bias + gain + position):
 
 .. math::
 
-    x = (\theta_1..\theta_R,\; \delta_x, \delta_y, \delta_z, \gamma_x, \gamma_y,\; b_1..b_G,\; g_1..g_G,\;
+    x = (\theta_1..\theta_R,\; F_x, F_y, F_z, M_x, M_y,\; b_1..b_G,\; g_1..g_G,\; \Delta z_1..\Delta z_G,\;
          s_1..s_R)
 
 - :math:`\theta_r` [rad]: cage phase of row r modulo the ball spacing :math:`T = 2\pi/Z` (kept in
   :math:`[-T/2, T/2)`; the model is T-periodic in it). Each row has its own cage (the rows' loaded cage
   ratios differ, so their phases drift apart).
-- :math:`\delta_D` [m, m, m, rad, rad]: inner-ring displacement (eqs. 1–4), random walk.
+- :math:`F` [N, N m]: the bearing loads (eq. 12), random walk. The loads, not the displacement, are the
+  states: at constant load δ_D ripples at the ball pass, which a random walk in δ_D would lag
+  (docs/estimation.md). δ_D follows from the loads by the flexible inverse and is reported.
 - :math:`b_g` [m/m]: gauge offset (bias + thermal drift), random walk.
-- :math:`g_g` [-]: relative gauge gain error, random walk (constant by default).
+- :math:`g_g` [-]: relative gauge gain error (optional, off by default), random walk.
+- :math:`\Delta z_g` [m]: axial gauge-position error (Schmidt consider states by default: carried, never
+  updated), from the strain influence's axial derivative.
 - :math:`s_r` [-]: relative deviation of row r's cage speed from the kinematic ratio (load-dependent
   ratio, slip), random walk.
 
@@ -27,12 +31,15 @@ cage ratio :math:`\rho_r` (``nominal_cage_ratio``, the free contact angle):
 (linear in the state: the prediction is done in closed form, :math:`\bar x = F x + u`,
 :math:`\bar P = F P F^T + Q\Delta t`, which the unscented transform reproduces exactly for a linear map.)
 
-Measurement of gauge g (the strain observation model, :class:`~flexbearing.model.StrainMeasurement`, with
-the flexible bearing model of eqs. 1–19, M shapes; M = 0 is the rigid model):
+Measurement of gauge g: the flexible bearing model (eqs. 1–19, M shapes; M = 0 is the rigid model) solved
+inversely for (δ_D, modal coordinates c) such that its loads (eq. 12) equal the state's loads at the
+sigma point's ball positions, then the direction-resolved strain observation model
+(:class:`~flexbearing.model.StrainMeasurement`):
 
 .. math::
 
-    z_g = (1 + g_g)\, \sum_n G_g(\psi_n)\, Q_n(\delta_D, \theta) + b_g + v_g,\qquad
+    z_g = (1 + g_g) \sum_n \big[(G_{r,g} + \Delta z_g\, \partial_z G_{r,g})(\psi_n) Q_{r,n}
+          + (G_{z,g} + \Delta z_g\, \partial_z G_{z,g})(\psi_n) Q_{z,n}\big] + b_g + v_g,\qquad
     v_g \sim \mathcal N(0, \sigma_v^2 + \sigma_m^2)
 
 (:math:`\sigma_v` the noise, :math:`\sigma_m` an allowance for the model error of the reduced model).
@@ -41,22 +48,24 @@ Unscented transform: Merwe points (alpha, beta, kappa; default 1, 2, 0: no negat
 Cholesky factor :math:`L` of :math:`cP`, :math:`\mathcal X_0 = \bar x`, :math:`\mathcal X_{i}, \mathcal
 X_{n+i} = \bar x \pm L_i`. **Speed by ordering**: column :math:`L_i` of a lower-triangular factor is zero
 above row i, so only the sigma points of the first R columns move the cage phases (5 distinct ball
-geometries for R = 2) and only the first R + 5 columns move the displacement; the points of the bias, gain
-and cage-speed columns share :math:`\delta_D, \theta` with the mean and reuse its flexible solution
-(h is affine in b and g). 15 flexible solves per sample instead of 2n + 1 = 51 (n = 25). The flexible solve
-of point 0 is Newton warm-started from the previous sample; the others run chord steps with point 0's
-factored Newton matrix (falling back to Newton if a chord does not converge), each to the same tolerance.
+geometries for R = 2) and only the first R + 5 columns move the loads; the points of the offset, gain,
+position and cage-speed columns share the loads and θ with the mean and reuse its solution (h is affine
+in b, g and Δz). 15 flexible inverse solves per sample instead of 2n + 1 = 51 (n = 25). The mean's solve is
+Newton warm-started from the previous sample; the others run chord steps with the mean's factored
+Jacobian (the minus point of a pair starts at u₊ − 2a, a the plus point's first step), falling back to
+Newton if a chord does not converge, each to the same tolerance.
 
 Update: standard UKF update over the gauges taking part (valid sample, not masked), NIS
 :math:`\nu^T S^{-1}\nu`. Gating (``gate``): ``per_gauge`` first drops each gauge whose normalised innovation
 :math:`\nu_g^2/S_{gg}` exceeds the :math:`\chi^2(1)` quantile at ``gate_probability``, then skips the
 update if the NIS of the rest exceeds the :math:`\chi^2(m)` quantile; ``joint`` only the latter; ``off``.
+A load change is not an outlier (maneuver: see ``BearingUKFConfig.maneuver_fraction``). Consider states
+(Schmidt–Kalman) keep their mean and their covariance block; their correlations are updated.
 
-Loads: the bearing loads :math:`F(\delta_D, \theta)` (eq. 12) are evaluated at the same prior sigma points
-(the flexible solve gives them for free) and conditioned on the innovation like an augmented state,
-:math:`\hat F = \bar F + P_{Fz} S^{-1}\nu`, :math:`P_F = P_{FF} - P_{Fz} S^{-1} P_{Fz}^T`, which is the UKF
-of the state augmented with :math:`F = f(x)` (no process noise) and agrees to first order with pushing the
-posterior sigma points through the model (tested).
+Displacement: δ_D of the prior sigma points (from their inverse solves) conditioned on the innovation like
+an augmented state, :math:`\hat\delta = \bar\delta + P_{\delta z} S^{-1}\nu`,
+:math:`P_\delta = P_{\delta\delta} - P_{\delta z} S^{-1} P_{\delta z}^T` (tested against the inverse at the
+posterior mean).
 
 Safeguards: P is symmetrised after predict and update; a failing Cholesky factor is replaced by an
 eigenvalue-clipped square root (counted); a flexible solve that does not converge is counted.
