@@ -170,7 +170,7 @@ class BearingUKFConfig:
     max_iter: int = 30
     #: Maximum chord steps before a sigma point falls back to Newton.
     chord_max: int = 12
-    #: Cage-phase hypotheses per row for the initial acquisition (n_phase^R filters).
+    #: Cage-phase hypotheses per row for the initial acquisition (n_phase^R least-squares fits).
     n_phase: int = 6
     #: Length of the acquisition window [s].
     acquire_s: float = 0.03
