@@ -916,18 +916,9 @@ class BearingUKF:
         self.rho = np.array([nominal_cage_ratio(r) for r in rows])
         self.period = np.array([_TWO_PI / r.n_balls for r in rows])
         n = lay.n
-        q = np.zeros(n)
-        q[lay.cage] = config.q_cage
-        q[lay.loads] = config.q_loads
-        if lay.bias:
-            q[lay.i_bias:lay.i_bias + self.n_gauges] = config.q_bias
-        if lay.gain:
-            q[lay.i_gain:lay.i_gain + self.n_gauges] = config.q_gain
-        if lay.position:
-            q[lay.i_position:lay.i_position + self.n_gauges] = config.q_position
-        q[lay.ratio] = config.q_ratio
         #: Process-noise density per state (diagonal) [unit²/s].
-        self.q = q
+        self.q = self._per_state(config.q_cage, config.q_loads, config.q_bias, config.q_gain,
+                                 config.q_position, config.q_ratio)
         r = config.noise_rms**2 + config.model_error_rms**2
         if not lay.bias:
             r += config.sigma0_bias**2
@@ -946,6 +937,21 @@ class BearingUKF:
         self.rej_run = np.zeros(self.n_gauges, dtype=np.int64)
 
     # -- state ------------------------------------------------------------------------------------
+    def _per_state(self, cage, loads, bias, gain, position, ratio) -> np.ndarray:
+        """A vector over the state (n,) from one value (or array) per state group of the layout."""
+        lay, G = self.layout, self.n_gauges
+        v = np.zeros(lay.n)
+        v[lay.cage] = cage
+        v[lay.loads] = loads
+        if lay.bias:
+            v[lay.i_bias:lay.i_bias + G] = bias
+        if lay.gain:
+            v[lay.i_gain:lay.i_gain + G] = gain
+        if lay.position:
+            v[lay.i_position:lay.i_position + G] = position
+        v[lay.ratio] = ratio
+        return v
+
     def initial(self, cage, loads=None, bias=None, delta=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Initial (x, P, warm start) for cage phases ``cage`` (R,) [rad] and ``loads`` (5,) [N, N m].
 
@@ -960,16 +966,8 @@ class BearingUKF:
             x[lay.loads] = loads
         if bias is not None and lay.bias:
             x[lay.i_bias:lay.i_bias + self.n_gauges] = bias
-        s = np.zeros(lay.n)
-        s[lay.cage] = self.period / cfg.n_phase / 4.0
-        s[lay.loads] = cfg.sigma0_loads
-        if lay.bias:
-            s[lay.i_bias:lay.i_bias + self.n_gauges] = cfg.sigma0_bias
-        if lay.gain:
-            s[lay.i_gain:lay.i_gain + self.n_gauges] = cfg.sigma0_gain
-        if lay.position:
-            s[lay.i_position:lay.i_position + self.n_gauges] = cfg.sigma0_position
-        s[lay.ratio] = cfg.sigma0_ratio
+        s = self._per_state(self.period / cfg.n_phase / 4.0, cfg.sigma0_loads, cfg.sigma0_bias, cfg.sigma0_gain,
+                            cfg.sigma0_position, cfg.sigma0_ratio)
         cw = np.zeros(5 + self.fast.n_coords)
         if delta is not None:
             cw[:5] = delta
