@@ -184,6 +184,15 @@ class MHESettings:
     #: Extra options merged into the ``nlpsol`` options dict (e.g. ``{"jit": True}``), unknown keys rejected
     #: by CasADi.
     nlp_options: Any = None
+    #: With a ``relinearize`` callback (:class:`MHE`): ``"gn-sqp"``/``"ipopt"`` re-solve after relinearising
+    #: at their solution until no window state moves by more than ``relin_tol`` [state units; scalar or (n_x,)] ...
+    relin_tol: Any = 1e-6
+    #: ... or ``relin_max`` re-solves were made (then the solve counts as failed).
+    relin_max: int = 20
+    #: Diagonal weights: ``R``, ``Q`` (and every per-sample ``R`` given to :meth:`MHE.step`) are diagonal, so
+    #: the measurement and process whitening enter the NLP as vectors (m and n parameters per sample instead of
+    #: m² and n²; the symbolic Gauss–Newton Hessian shrinks by about n for n states). Checked at construction.
+    diagonal_weights: bool = False
 
     def __post_init__(self):
         if self.Q is None or self.R is None:
@@ -224,6 +233,8 @@ class MHESettings:
                 object.__setattr__(self, name, b)
         if self.lower is not None and self.upper is not None and np.any(self.lower > self.upper):
             raise ValueError("lower > upper")
+        if self.diagonal_weights and (np.any(Q != np.diag(np.diag(Q))) or np.any(R != np.diag(np.diag(R)))):
+            raise ValueError("diagonal_weights needs diagonal Q and R")
 
     @property
     def n_x(self) -> int:
@@ -346,7 +357,10 @@ class _Problem:
         w = Sym.sym("w", n * N)
         X = ca.reshape(w, n, N)
         # parameters (column-major blocks)
-        sizes = dict(Y=m * N, M=m * N, Pk=n_p * N, xbar=n, Wa=n * n, sel=N, Wq=n * n * max(N - 1, 0), Wy=m * m * N)
+        dg = bool(st.diagonal_weights)
+        self.diagonal = dg
+        sizes = dict(Y=m * N, M=m * N, Pk=n_p * N, xbar=n, Wa=n * n, sel=N,
+                     Wq=(n if dg else n * n) * max(N - 1, 0), Wy=(m if dg else m * m) * N)
         self.layout = {}
         off = 0
         for k, s in sizes.items():
@@ -369,11 +383,17 @@ class _Problem:
             Yh = Yh[0]
         e_meas = []
         for j in range(N):
+            if dg:
+                e_meas.append(Wy[j * m : (j + 1) * m] * M[:, j] * (Y[:, j] - Yh[:, j]))
+                continue
             Wj = ca.reshape(Wy[j * m * m : (j + 1) * m * m], m, m)
             e_meas.append(ca.mtimes(Wj, M[:, j] * (Y[:, j] - Yh[:, j])))
         e_meas = ca.vertcat(*e_meas)
         e_proc = []
         for j in range(N - 1):
+            if dg:
+                e_proc.append(Wq[j * n : (j + 1) * n] * (X[:, j + 1] - X[:, j]))
+                continue
             Wj = ca.reshape(Wq[j * n * n : (j + 1) * n * n], n, n)
             e_proc.append(ca.mtimes(Wj, X[:, j + 1] - X[:, j]))
         e_proc = ca.vertcat(*e_proc) if e_proc else Sym(0, 1)
@@ -481,6 +501,7 @@ class _Sample(NamedTuple):
     Wy: np.ndarray  # (m, m) whitening of R on the mask
     Qd: np.ndarray  # (n, n) process covariance of the interval ending at this sample
     Wq: np.ndarray  # (n, n) its whitening
+    R: np.ndarray | None = None  # (m, m) this sample's measurement covariance, None: settings.R
 
 
 class MHE:
@@ -496,13 +517,27 @@ class MHE:
     settings : MHESettings
     x0, P0 : (n_x,), (n_x, n_x)
         Estimate one step before the first sample (as for the UKF).
+    relinearize : callable ``(X (k, n_x), Pk (k, n_p)) -> Pk_new (k, n_p)``, optional
+        For an ``h`` that is a local model (e.g. a tangent of an implicit model, exact in value and
+        Jacobian at a linearisation point carried in ``p``): called before every solve with the window's
+        real samples' initial guesses and parameters; returns their parameters linearised there, which
+        replace the stored ones (also for the arrival update). One Gauss–Newton iteration (``"gn-rti"``)
+        then equals one iteration on the exact model; ``"gn-sqp"`` and ``"ipopt"`` relinearise at their
+        solution and re-solve until it stops moving (``relin_tol``, ``relin_max``), which converges to a
+        stationary point of the exact model's window cost.
+    h_jac : callable ``(x (n_x,), p (n_p,)) -> (y (m,), H (m, n_x))``, optional
+        NumPy evaluation of h and its Jacobian (the same function as ``h``), used by the EKF arrival update
+        and the Huber weights instead of calling CasADi per sample.
 
     Counters: ``n_steps``, ``n_solves``, ``n_failed``, ``failed_samples``, ``ms`` (per solve), see
     :meth:`summary`.
     """
 
-    def __init__(self, h: ca.Function, settings: MHESettings, x0, P0):
+    def __init__(self, h: ca.Function, settings: MHESettings, x0, P0, relinearize=None, h_jac=None):
         self.settings = st = settings
+        self.relinearize = relinearize
+        self.h_jac = h_jac
+        self._relin_tol = np.broadcast_to(np.asarray(st.relin_tol, dtype=float), (st.n_x,))
         self.h = h
         self.problem = pb = _Problem(h, st)
         n, m, N = pb.n, pb.m, pb.N
@@ -537,6 +572,7 @@ class MHE:
         self.n_solves = 0
         self.n_failed = 0
         self.n_arrival_skipped = 0
+        self.n_relin_cycles = 0
         self.failed_samples: list[int] = []
         self.ms: list[float] = []
         self.ms_solver: list[float] = []
@@ -573,9 +609,12 @@ class MHE:
                 xn, Pn = r.x, r.P
             else:
                 xl = x if x_lin is None else x_lin
-                yl, Hj = self.problem.jac_h(xl, smp.p if self.n_p else np.zeros((0, 1)))
-                yl = yl.full().ravel()
-                Hj = Hj.full()
+                if self.h_jac is not None:
+                    yl, Hj = self.h_jac(xl, smp.p)
+                else:
+                    yl, Hj = self.problem.jac_h(xl, smp.p if self.n_p else np.zeros((0, 1)))
+                    yl = yl.full().ravel()
+                    Hj = Hj.full()
                 idx = smp.mask
                 Hm = Hj[idx]
                 Rm = R[np.ix_(idx, idx)]
@@ -598,11 +637,14 @@ class MHE:
         the IRLS weights ω = min(1, c/|e|) of the whitened residuals e at ``x_ref`` (the smoothed estimate of the
         sample when available): on the gauges used, R_eff = (W^T diag(ω) W)^{-1} (= R where all ω = 1), so an
         outlier down-weighted in the window is not fed at full weight into the arrival cost."""
-        R = self.settings.R
+        R = self.settings.R if smp.R is None else smp.R
         c = self.settings.huber
         if c is None:
             return R
-        yh = np.asarray(self.h(x_ref, smp.p if self.n_p else np.zeros((0, 1)))).ravel()
+        if self.h_jac is not None:
+            yh = self.h_jac(x_ref, smp.p)[0]
+        else:
+            yh = np.asarray(self.h(x_ref, smp.p if self.n_p else np.zeros((0, 1)))).ravel()
         e = smp.Wy @ (smp.y - yh)
         idx = np.flatnonzero(smp.mask)
         om = np.minimum(1.0, c / np.maximum(np.abs(e[idx]), 1e-300))
@@ -633,10 +675,11 @@ class MHE:
             self._ta += 1
 
     # ------------------------------------------------------------------------------------------- step
-    def step(self, y, p=None, mask=None, dt: float | None = None) -> MHEEstimate:
+    def step(self, y, p=None, mask=None, dt: float | None = None, R=None) -> MHEEstimate:
         """Process sample t (= number of previous calls): measurement ``y`` (m,), model parameters ``p``
         (n_p,), gauge ``mask`` (m,) bool/0-1 (None: all; non-finite y entries are masked too), interval
-        ``dt`` [s] since the previous sample (None: ``settings.dt``). Returns the estimate of x_t."""
+        ``dt`` [s] since the previous sample (None: ``settings.dt``), this sample's measurement covariance
+        ``R`` ((m,) variances of a diagonal R, or (m, m); None: ``settings.R``). Returns the estimate of x_t."""
         t0_wall = time.perf_counter()
         st = self.settings
         self.t += 1
@@ -649,7 +692,22 @@ class MHE:
         y = np.where(mk, y, 0.0)
         pp = np.zeros(0) if self.n_p == 0 else np.array(p, dtype=float).reshape(self.n_p)
         Qd, Wq = self._Qd(st.dt if dt is None else float(dt))
-        self._buf.append(_Sample(y, mk, pp, self._Wy(mk), Qd, Wq))
+        if R is None:
+            self._buf.append(_Sample(y, mk, pp, self._Wy(mk), Qd, Wq))
+        else:
+            R = np.asarray(R, dtype=float)
+            if R.shape == (self.m,):
+                if not np.all(R[mk] > 0):
+                    raise ValueError("R: variances of the unmasked gauges must be > 0")
+                Wy = np.diag(np.where(mk, 1.0 / np.sqrt(np.where(mk, R, 1.0)), 0.0))
+                R = np.diag(R)
+            elif R.shape == (self.m, self.m):
+                if self.settings.diagonal_weights and np.any(R != np.diag(np.diag(R))):
+                    raise ValueError("R: diagonal_weights needs a diagonal per-sample R")
+                Wy = whitening(R, mk)
+            else:
+                raise ValueError(f"R: expected ({self.m},) or ({self.m}, {self.m}), got {R.shape}")
+            self._buf.append(_Sample(y, mk, pp, Wy, Qd, Wq, R))
         if t == 0:
             self._xa, self._Pa = self._x_init.copy(), self._P_init + Qd
         # hold (random-walk prediction) unless solving now
@@ -667,6 +725,9 @@ class MHE:
         smps = list(self._buf)  # samples t0..t
         k = len(smps)  # = min(t+1, N)
         j0 = N - k  # window index of the first real sample
+        x_guess = self._guess(t, t0)
+        if self.relinearize is not None:
+            smps = self._relinearize(smps, x_guess[j0:])
         Y = np.zeros((N, m))
         Mk = np.zeros((N, m))
         Pk = np.zeros((N, self.n_p))
@@ -679,33 +740,53 @@ class MHE:
                 Wq[j - 1] = s.Wq
         if j0 > 0:
             Wq[:j0] = smps[0].Wq  # padding chain (any positive weight: the padded states cost nothing)
+            Pk[:j0] = smps[0].p  # valid model parameters for the padded states (masked: no measurement)
         sel = np.zeros(N)
         sel[j0] = 1.0
         Wa = _inv_chol_upper(self._Pa)
         par = self._pack(Y, Mk, Pk, self._xa, Wa, sel, Wq, Wy)
-        # warm start
-        x_guess = np.empty((N, n))
-        x_guess[:] = self._xa
-        lam = np.zeros((N, n))
-        for j in range(N if st.warm_start else 0):
-            s = max(t - N + 1 + j, t0)
-            xs = self._smoothed(s)
-            if xs is not None:
-                x_guess[j] = xs
-                jp = N - 1 - (self._t_sol - s)
-                if self._lam is not None:
-                    lam[j] = self._lam[jp]
-            elif self._X is not None and s > self._t_sol:
-                x_guess[j] = self._X[-1]
-            else:
-                x_guess[j] = self._xa
+        lam = self._guess_duals(t, t0)
         kw = dict(x0=x_guess.ravel(), p=par, lbx=pb.lbx, ubx=pb.ubx)
         if st.warm_start_duals:
             kw["lam_x0"] = lam.ravel()
         ts = time.perf_counter()
         sol = pb.solver(**kw)
-        self.ms_solver.append(1e3 * (time.perf_counter() - ts))
         stats = pb.solver.stats()
+        if self.relinearize is not None and st.solver != "gn-rti":
+            # Gauss–Newton on the exact model by relinearisation; a step that does not shrink the motion
+            # fast enough is halved (damped GN). A ball entering or leaving contact is a kink of h: there the
+            # iteration can cycle between the two sides without converging; after ``relin_max`` re-solves the
+            # visited linearisation point with the lowest exact window cost is taken (``n_relin_cycles``).
+            x_lin = x_guess.copy()
+            best = (math.inf, None, None)
+            last = math.inf
+            for _ in range(int(st.relin_max)):
+                xs_new = np.asarray(sol["x"]).ravel().reshape(N, n)
+                if not np.all(np.isfinite(xs_new)):
+                    break
+                moved = float(np.max(np.abs(xs_new - x_lin) / self._relin_tol))
+                if moved <= 1.0:
+                    break
+                x_lin = xs_new if moved < 0.7 * last else 0.5 * (x_lin + xs_new)
+                last = moved
+                smps = self._relinearize(smps, x_lin[j0:])
+                for i, s_ in enumerate(smps):
+                    Pk[j0 + i] = s_.p
+                par = self._pack(Y, Mk, Pk, self._xa, Wa, sel, Wq, Wy)
+                f_lin = float(pb.cost(x_lin.ravel(), par))  # exact: the tangent equals h at x_lin
+                if f_lin < best[0]:
+                    best = (f_lin, x_lin.copy(), par.copy())
+                sol = pb.solver(x0=x_lin.ravel(), p=par, lbx=pb.lbx, ubx=pb.ubx, lam_x0=sol["lam_x"])
+                stats = pb.solver.stats()
+            else:
+                if best[1] is not None:
+                    self.n_relin_cycles += 1
+                    sol = {"x": ca.DM(best[1].ravel()), "lam_x": sol["lam_x"]}
+                    par = best[2]
+                    stats = dict(stats, success=True, return_status="Relinearisation_Cycle")
+                else:
+                    stats = dict(stats, success=False, return_status="Relinearisation_Limit")
+        self.ms_solver.append(1e3 * (time.perf_counter() - ts))
         self.last_stats = stats
         status = str(stats.get("return_status", ""))
         iters = int(stats.get("iter_count", 0))
@@ -738,6 +819,44 @@ class MHE:
         self.ms.append(ms)
         return MHEEstimate(self._x_out.copy(), self._P_out.copy(), True, not ok, status, iters, ms)
 
+    def _guess(self, t: int, t0: int) -> np.ndarray:
+        """Initial guess of the window states (N, n): the last solution shifted (new samples repeat its last
+        state), the arrival mean elsewhere (or everywhere without warm start)."""
+        N = self.N
+        x_guess = np.empty((N, self.n))
+        x_guess[:] = self._xa
+        for j in range(N if self.settings.warm_start else 0):
+            s = max(t - N + 1 + j, t0)
+            xs = self._smoothed(s)
+            if xs is not None:
+                x_guess[j] = xs
+            elif self._X is not None and s > self._t_sol:
+                x_guess[j] = self._X[-1]
+        return x_guess
+
+    def _guess_duals(self, t: int, t0: int) -> np.ndarray:
+        """Bound multipliers of the last solution shifted like :meth:`_guess` (new ones 0)."""
+        N = self.N
+        lam = np.zeros((N, self.n))
+        if self._lam is None or not self.settings.warm_start:
+            return lam
+        for j in range(N):
+            s = max(t - N + 1 + j, t0)
+            if self._smoothed(s) is not None:
+                lam[j] = self._lam[N - 1 - (self._t_sol - s)]
+        return lam
+
+    def _relinearize(self, smps: list, X: np.ndarray) -> list:
+        """Replace the parameters of ``smps`` (the window's real samples, oldest first) by the callback's
+        linearisation at ``X`` (len(smps), n); the buffer is updated too."""
+        Pk = np.stack([s_.p for s_ in smps])
+        Pn = np.asarray(self.relinearize(np.asarray(X, float), Pk), dtype=float).reshape(Pk.shape)
+        new = [s_._replace(p=Pn[i]) for i, s_ in enumerate(smps)]
+        off = len(self._buf) - len(new)
+        for i, s_ in enumerate(new):
+            self._buf[off + i] = s_
+        return new
+
     def _pack(self, Y, Mk, Pk, xbar, Wa, sel, Wq, Wy) -> np.ndarray:
         """Parameter vector in the layout of :class:`_Problem` (CasADi reshapes column-major)."""
         parts = [
@@ -747,9 +866,12 @@ class MHE:
             xbar,
             Wa.ravel(order="F"),
             sel,
-            Wq.transpose(0, 2, 1).ravel(),  # each (n, n) block column-major
-            Wy.transpose(0, 2, 1).ravel(),
         ]
+        if self.problem.diagonal:
+            parts += [np.diagonal(Wq, axis1=1, axis2=2).ravel(), np.diagonal(Wy, axis1=1, axis2=2).ravel()]
+        else:
+            parts += [Wq.transpose(0, 2, 1).ravel(),  # each (n, n) block column-major
+                      Wy.transpose(0, 2, 1).ravel()]
         return np.concatenate(parts)
 
     def _cov_last(self, xs: np.ndarray, par: np.ndarray) -> np.ndarray:

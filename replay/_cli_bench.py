@@ -29,6 +29,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--theta", choices=("table", "series"), default="table", help="ring compliance evaluation")
     p.add_argument("--hour", action="store_true", help="also replay a one-hour log (tiled from --log) in a "
                    "child process and report its peak memory (takes about 20 min)")
+    p.add_argument("--mhe-samples", type=int, default=1000, help="samples timed for the MHE with the default "
+                   "solver (default 1000; the converging solvers get a fifth of them); 0 skips the MHE")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(handler=run)
     return p
@@ -87,11 +89,73 @@ def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "peak_rss_mb_1h": None}
 
 
+def bench_mhe(log_path, shapes=6, n_samples=1000, solvers=("gn-rti", "gn-sqp", "ipopt")) -> dict:
+    """The MHE's cost per update for each solver on the same samples: the UKF (production tuning) runs once
+    over the segment and its blocks (cage phases, gauge-offset starts) feed one MHE per solver, timed alone.
+    ``realtime_factor`` = segment duration / the MHE's wall time over it (every update and the per-sample
+    work between updates); ``with_ukf_realtime_factor`` adds the UKF's own time per sample."""
+    import numpy as np
+
+    from flexbearing.estimator._bearing_mhe import BearingMHE
+
+    from ._replay import ReplayConfig, build_ukf, replay
+
+    cfg = ReplayConfig()
+    cfg = ReplayConfig(ukf=cfg.ukf.replace(shapes=shapes), mhe=cfg.mhe)
+    ukf = build_ukf(cfg)
+    chunks = []
+    res = replay(log_path, cfg, ukf=ukf, callbacks=(chunks.append,),
+                 t_end=(n_samples + 200) / 2000.0)
+    period = 1.0 / 2000.0
+    out = {}
+    for solver in solvers:
+        n_lim = n_samples if solver == cfg.mhe.solver else max(n_samples // 5, 2 * cfg.mhe.window)
+        bm = BearingMHE(ukf, cfg.mhe.replace(solver=solver))
+        ch0 = chunks[0]
+        bm.start(ch0.loads[0], np.diag(np.maximum(ch0.sigma_loads[0], 1.0) ** 2),
+                 b0=None if ch0.bias is None else ch0.bias[0])
+        done = 0
+        wall = 0.0
+        t_prev = None
+        for ch in chunks:
+            if done >= n_lim:
+                break
+            k = min(ch.t.size, n_lim - done)
+            dt = np.r_[period if t_prev is None else ch.t[0] - t_prev, np.diff(ch.t[:k])]
+            t_prev = float(ch.t[k - 1])
+            mask = ~ch.invalid[:k] & np.isfinite(ch.strain[:k])
+            t0 = time.perf_counter()
+            bm.run(ch.strain[:k], mask, ch.cage[:k], ch.delta[:k], dt,
+                   bias=None if ch.bias is None else ch.bias[:k])
+            if done == 0:  # the first block includes the NLP's first evaluations: time from the second
+                wall = 0.0
+                n0 = k
+            else:
+                wall += time.perf_counter() - t0
+            done += k
+        s = bm.summary()
+        n_t = done - n0
+        out[solver] = {"ms_per_update": s["ms_per_update"], "ms_per_update_p99": s["ms_per_update_p99"],
+                       "us_per_sample": wall / n_t * 1e6 if n_t else None,
+                       "realtime_factor": n_t * period / wall if wall > 0 else None,
+                       "updates": s["updates"], "failed_updates": s["failed_updates"], "samples_timed": n_t}
+    ukf_us = res["filter_us_per_sample"]
+    for v in out.values():
+        if v["us_per_sample"]:
+            v["with_ukf_realtime_factor"] = 1e6 * period / (v["us_per_sample"] + ukf_us)
+    d = out.get(cfg.mhe.solver, {})
+    return {"mhe": out, "mhe_solver": cfg.mhe.solver, "mhe_window": cfg.mhe.window, "mhe_stride": cfg.mhe.stride,
+            "mhe_ms_per_update": d.get("ms_per_update"), "mhe_realtime_factor": d.get("realtime_factor"),
+            "mhe_with_ukf_realtime_factor": d.get("with_ukf_realtime_factor")}
+
+
 def run(args) -> int:
     log_path = Path(args.log) if args.log else _default_log()
     if not log_path.exists():
         raise FileNotFoundError(f"{log_path}: no such file")
     res = bench(log_path, args.shapes, args.samples, args.filterpy_samples, args.theta)
+    if args.mhe_samples > 0:
+        res.update(bench_mhe(log_path, args.shapes, args.mhe_samples))
     if args.hour:
         res["hour"] = hour_replay(log_path, 1.0)
         res["peak_rss_mb_1h"] = res["hour"]["peak_rss_mb"]
@@ -106,6 +170,14 @@ def run(args) -> int:
     hour = (f"{res['peak_rss_mb_1h']:.0f} MB" if res["peak_rss_mb_1h"] is not None
             else "not measured (--hour)")
     print(f"speedup {res['speedup']:.1f}x; peak RSS {res['peak_rss_mb']:.0f} MB; 1 h replay peak RSS: {hour}")
+    if res.get("mhe"):
+        print(f"MHE, window {res['mhe_window']}, stride {res['mhe_stride']} (the UKF alongside gives the cage phases):")
+        print(f"{'solver':<10}{'ms/update':>11}{'p99':>9}{'us/sample':>11}{'x real time':>13}{'with UKF':>10}"
+              f"{'failed':>8}")
+        for name, v in res["mhe"].items():
+            print(f"{name:<10}{v['ms_per_update']:11.2f}{v['ms_per_update_p99']:9.2f}{v['us_per_sample']:11.1f}"
+                  f"{v['realtime_factor']:13.2f}{v.get('with_ukf_realtime_factor', float('nan')):10.2f}"
+                  f"{v['failed_updates']:8d}")
     return 0
 
 

@@ -220,6 +220,12 @@ class EstimateChunk(NamedTuple):
     bias: np.ndarray | None
     #: (n,) bool, the estimator update failed or was flagged (MHE solver failure, UKF fallback).
     failed: np.ndarray
+    #: (n, n_g) measured strain of the source log [m/m], NaN where the reader marked it invalid; or None.
+    #: Not written to the estimate files (the log has it); for recordings.
+    strain: np.ndarray | None = None
+    #: (n, n_g) gauge strain predicted by the estimator's model at its estimate, gauge offset included
+    #: [m/m]; or None. Not written to the estimate files; for recordings.
+    strain_pred: np.ndarray | None = None
 
 
 #: EstimateChunk fields -> (kind, trailing shape key); "f" float, "i" int, "b" bool.

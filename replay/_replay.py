@@ -28,6 +28,7 @@ from typing import Callable
 
 import numpy as np
 
+from flexbearing.estimator._bearing_mhe import BearingMHEConfig
 from flexbearing.estimator._bearing_ukf import BearingUKF, BearingUKFConfig
 from flexbearing.model import ball_set, hbu3
 from flexbearing.model._measurement import StrainMeasurement
@@ -44,10 +45,13 @@ __all__ = ["ReplayConfig", "build_ukf", "replay", "load_replay_config"]
 
 @dataclass(frozen=True)
 class ReplayConfig:
-    """The replay's TOML config: ``[ukf]`` (:class:`BearingUKFConfig`) and ``[replay]`` (this)."""
+    """The replay's TOML config: ``[ukf]`` (:class:`BearingUKFConfig`), ``[mhe]`` (:class:`BearingMHEConfig`)
+    and ``[replay]`` (this)."""
 
     #: UKF tuning.
     ukf: BearingUKFConfig = field(default_factory=BearingUKFConfig)
+    #: MHE tuning (``--estimator mhe``; the UKF runs alongside with ``ukf``).
+    mhe: BearingMHEConfig = field(default_factory=BearingMHEConfig)
     #: Ring compliance evaluation in the compiled model: ``"table"`` (4096-point periodic cubic, 1e-6
     #: relative) or ``"series"`` (exact Fourier series, slower).
     theta: str = "table"
@@ -67,6 +71,10 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None) -> Re
         ukf = BearingUKFConfig.from_dict(d.get("ukf", {}), where=f"{path}: [ukf]")
     except ValueError as e:
         raise ConfigError(str(e) if path is None or str(path) in str(e) else f"{path}: {e}") from None
+    try:
+        mhe = BearingMHEConfig.from_dict(d.get("mhe", {}), where=f"{path}: [mhe]")
+    except ValueError as e:
+        raise ConfigError(str(e) if path is None or str(path) in str(e) else f"{path}: {e}") from None
     if shapes is not None:
         ukf = ukf.replace(shapes=int(shapes))
     rp = dict(d.get("replay", {}))
@@ -75,7 +83,7 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None) -> Re
         raise ConfigError(f"{path}: [replay]: unknown key(s) {sorted(set(rp) - known)}; known: {sorted(known)}")
     if rp.get("theta", "table") not in ("table", "series"):
         raise ConfigError(f"{path}: [replay] theta must be 'table' or 'series', got {rp['theta']!r}")
-    return ReplayConfig(ukf=ukf, **rp)
+    return ReplayConfig(ukf=ukf, mhe=mhe, **rp)
 
 
 def default_strain_model() -> StrainModel:
@@ -213,7 +221,7 @@ class _Acc:
         return out
 
 
-def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | None = None,
+def replay(path, config: ReplayConfig = ReplayConfig(), *, estimator: str = "ukf", ukf: BearingUKF | None = None,
            callbacks: tuple[Callable[[EstimateChunk], None], ...] = (), progress=None,
            t_end: float | None = None, record_nees: list | None = None,
            record_innovation: list | None = None) -> dict:
@@ -223,6 +231,13 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
     block; ``t_end`` [s] stops early; ``record_nees`` (a list) receives (t, NEES of the loads) per block
     after the burn-in; ``record_innovation`` the normalised innovations (n, G) after the burn-in.
     """
+    if estimator == "mhe":
+        from ._replay_mhe import replay_mhe
+
+        return replay_mhe(path, config, ukf=ukf, callbacks=callbacks, progress=progress, t_end=t_end,
+                          record_nees=record_nees)
+    if estimator != "ukf":
+        raise ValueError(f"estimator must be 'ukf' or 'mhe', got {estimator!r}")
     path = Path(path)
     ukf = ukf or build_ukf(config)
     cfg = ukf.config
@@ -316,7 +331,8 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, ukf: BearingUKF | Non
                     nis=r.nis, nis_dof=r.nis_dof, gated=r.gated, used=r.used, invalid=invalid,
                     rejected=r.rejected,
                     bias=r.x[:, lay.i_bias:lay.i_bias + ukf.n_gauges] if lay.bias else None,
-                    failed=np.zeros(n, dtype=bool))
+                    failed=np.zeros(n, dtype=bool),
+                    strain=np.where(invalid, np.nan, b.strain))
                 for cb in callbacks:
                     cb(chunk)
                 if has_truth:

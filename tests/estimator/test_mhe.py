@@ -355,3 +355,84 @@ def test_settings_validation():
         MHESettings(Q=np.eye(2), R=np.eye(3), solver="newton")
     with pytest.raises(ValueError):
         MHESettings(Q=-np.eye(2), R=np.eye(3))
+
+
+# ------------------------------------------------------------------- diagonal weights, per-sample R, relinearise
+@pytest.mark.parametrize("solver", ["gn-rti", "ipopt"])
+def test_diagonal_weights_and_per_sample_R_equal_kalman(solver):
+    """Diagonal Q, R given per sample (varying), as vectors in the NLP: still the Kalman filter."""
+    K, N = 30, 6
+    d = _linear_problem(5, K)
+    rng = np.random.default_rng(9)
+    q = np.diag(np.diag(d["q"]))
+    r_k = np.diag(d["R"])[None, :] * rng.uniform(0.5, 2.0, (K, N_Z))  # variances per sample and gauge
+    st = MHESettings(Q=q, R=np.diag(np.diag(d["R"])), N=N, S=2, solver=solver, arrival="ekf",
+                     diagonal_weights=True)
+    est = MHE(_lin_h(d["H"]), st, d["x0"], d["P0"])
+    worst = 0.0
+    x, P = d["x0"].copy(), d["P0"].copy()
+    for k in range(K):
+        P = P + q * d["dts"][k]
+        m = d["masks"][k]
+        Hm, Rm = d["H"][m], np.diag(r_k[k][m])
+        Kg = np.linalg.solve(Hm @ P @ Hm.T + Rm, Hm @ P).T
+        x = x + Kg @ (d["ys"][k][m] - Hm @ x)
+        P = (np.eye(N_X) - Kg @ Hm) @ P @ (np.eye(N_X) - Kg @ Hm).T + Kg @ Rm @ Kg.T
+        r = est.step(d["ys"][k], [0.0], m, dt=d["dts"][k], R=r_k[k])
+        if r.solved:
+            worst = max(worst, _relerr(r.x, x), _relerr(r.P, P))
+    assert worst < 1e-7, worst
+    with pytest.raises(ValueError, match="diagonal"):
+        MHESettings(Q=d["q"], R=d["R"], diagonal_weights=True)
+    with pytest.raises(ValueError, match="R"):
+        est.step(d["ys"][0], [0.0], None, R=np.ones(3))
+
+
+def _toy_nonlinear():
+    """h(x; ψ) = A(ψ) x + 0.2 (B x)² with a per-sample parameter ψ; and its tangent model at x0 in p."""
+    rng = np.random.default_rng(4)
+    A0, A1, B = rng.normal(size=(N_Z, N_X)), rng.normal(size=(N_Z, N_X)), rng.normal(size=(N_Z, N_X)) / N_X
+    x, psi = ca.SX.sym("x", N_X), ca.SX.sym("psi", 1)
+    Ax = ca.mtimes(ca.DM(A0) + ca.cos(psi) * ca.DM(A1), x)
+    y = Ax + 0.2 * ca.mtimes(ca.DM(B), x) ** 2
+    h = ca.Function("h", [x, psi], [y], ["x", "p"], ["y"])
+    hj = ca.Function("hj", [x, psi], [y, ca.jacobian(y, x)])
+    n_p = N_Z + N_Z * N_X + N_X + 1  # [y0, J (col-major), x0, psi]
+    xt, pt = ca.SX.sym("x", N_X), ca.SX.sym("p", n_p)
+    J = ca.reshape(pt[N_Z:N_Z + N_Z * N_X], N_Z, N_X)
+    ht = ca.Function("ht", [xt, pt], [pt[:N_Z] + ca.mtimes(J, xt - pt[N_Z + N_Z * N_X:n_p - 1])])
+
+    def tangent(X, Pk):
+        out = Pk.copy()
+        for i in range(X.shape[0]):
+            y0, Jx = hj(X[i], Pk[i, -1])
+            out[i] = np.r_[np.asarray(y0).ravel(), np.asarray(Jx).ravel(order="F"), X[i], Pk[i, -1]]
+        return out
+
+    return h, ht, tangent, n_p
+
+
+@pytest.mark.parametrize("solver", ["gn-sqp", "ipopt"])
+def test_relinearised_tangent_converges_to_exact_solution(solver):
+    """A tangent h relinearised by the callback converges to the MHE on the exact nonlinear h (same data,
+    converged solvers); with "gn-rti" one update is one Gauss–Newton step on the exact model."""
+    h, ht, tangent, n_p = _toy_nonlinear()
+    rng = np.random.default_rng(2)
+    K = 24
+    psis = 0.4 * np.arange(K)
+    xs = 0.5 + 0.1 * np.cumsum(rng.normal(size=(K, N_X)), axis=0)
+    ys = np.array([np.asarray(h(xs[k], psis[k])).ravel() for k in range(K)]) + 0.05 * rng.normal(size=(K, N_Z))
+    st = MHESettings(Q=0.5 * np.eye(N_X), R=0.05**2 * np.eye(N_Z), process_noise="discrete", N=8, S=4,
+                     solver=solver, tol=1e-12, relin_tol=1e-9, max_iter=100)
+    exact = MHE(h, st, np.zeros(N_X), np.eye(N_X))
+    tang = MHE(ht, st, np.zeros(N_X), np.eye(N_X), relinearize=tangent)
+    worst = 0.0
+    for k in range(K):
+        p = np.r_[np.zeros(n_p - 1), psis[k]]
+        r1 = exact.step(ys[k], [psis[k]])
+        r2 = tang.step(ys[k], p)
+        assert not r1.failed and not r2.failed
+        if r1.solved:
+            worst = max(worst, _relerr(r2.x, r1.x), _relerr(r2.P, r1.P))
+    assert worst < 1e-7, worst
+    assert tang.n_relin_cycles == 0
