@@ -34,7 +34,6 @@ Bounds: :math:`|F_k| \le` ``load_limit`` (the rig's load envelope), on every win
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields, replace
 from typing import NamedTuple
 
@@ -64,6 +63,9 @@ class BearingMHEConfig:
     arrival: str = "ekf"
     #: Huber threshold on the whitened residuals [-] (robust loss against outliers); 0 or None: quadratic.
     huber: float | None = 3.0
+    #: Huber threshold on the whitened load increments [-] (a robust process cost: load steps are placed
+    #: where the data demand them); 0 or None: quadratic (a pure random walk).
+    huber_process: float | None = 3.0
     #: Process-noise densities of the loads [N²/s, N²/s, N²/s, (N m)²/s, (N m)²/s]; None: ``[ukf] q_loads``.
     q_loads: tuple | None = None
     #: Gauge noise 1σ [m/m]; None: ``[ukf] noise_rms``.
@@ -80,13 +82,17 @@ class BearingMHEConfig:
     tol: float = 1e-8
     #: Newton tolerance of the flexible inverse [N] (as ``[ukf] tol``).
     inverse_tol: float = 1e-3
+    #: Lost detector (with a ``fallback`` from the UKF): a-priori NIS per gauge [-] of a stride counted as lost ...
+    lost_nis: float = 9.0
+    #: ... and the number of consecutive lost strides that restart the MHE from the UKF's estimate.
+    lost_segments: int = 3
     #: Gauge offsets as MHE states (random walk with ``[ukf] q_bias``, started from the UKF's offsets with 1σ
     #: ``[ukf] sigma0_bias``); False: the UKF's offsets are subtracted and taken as exact.
     bias_states: bool = True
     #: ``"tangent"`` with ``"gn-rti"``: a window sample is relinearised when its guess moved by more than this
     #: from its linearisation point [N, N, N, N m, N m] (0: always, the exact real-time iteration; the
     #: converging solvers always use 0).
-    relin_threshold: tuple = (1.0, 1.0, 1.0, 0.1, 0.1)
+    relin_threshold: tuple = (10.0, 10.0, 10.0, 1.0, 1.0)
 
     def __post_init__(self):
         if int(self.window) < 2 or int(self.stride) < 1 or int(self.stride) > int(self.window):
@@ -184,6 +190,7 @@ class BearingMHE:
         if self.bias_states:
             lim = np.r_[lim, np.full(G, np.inf)]
         hub = None if not cfg.huber else float(cfg.huber)
+        hub_p = None if not cfg.huber_process else float(cfg.huber_process)
         #: State scaling inside the NLP: x = D x_s with D = (1 kN ×3, 100 N m ×2, 1 µε per offset), so the
         #: whitened sensitivities of all states are O(1) (in SI the GN Hessian's diagonal spans 1e17 and
         #: Ipopt stops on tiny search directions).
@@ -191,7 +198,7 @@ class BearingMHE:
         self._D = D = np.r_[1e3, 1e3, 1e3, 1e2, 1e2, np.full(nx - 5, 1e-6)]
         self.settings = MHESettings(
             Q=np.diag(q / D ** 2), R=self.R, process_noise="density", N=int(cfg.window), S=int(cfg.stride),
-            solver=cfg.solver, huber=hub, lower=-lim / D, upper=lim / D, arrival=cfg.arrival, max_iter=int(cfg.max_iter),
+            solver=cfg.solver, huber=hub, huber_process=hub_p, lower=-lim / D, upper=lim / D, arrival=cfg.arrival, max_iter=int(cfg.max_iter),
             tol=float(cfg.tol), tol_pr=1e-8, min_step=1e-9, diagonal_weights=True,
             relin_tol=np.r_[np.full(5, 1e-3), np.full(nx - 5, 0.1)])  # 1 N, 0.1 N m; 0.1 µε (scaled units)
         xs = ca.SX.sym("x", nx)
@@ -220,13 +227,16 @@ class BearingMHE:
             self.h = ca.Function("h_exact", [xms, pm], [e], ["x", "p"], ["y"])
             self._relin = None
             self._h_jac = None
-        #: Relinearisation threshold per load [N, N m]: the tangent's second-order error at this distance
-        #: is below 1e-4 of the gauge noise (measured on rig-case-1).
+        #: Relinearisation threshold per load [N, N m]: the tangent's error at this distance is about
+        #: 0.002 µε, 0.1 % of the gauge noise (measured on rig-case-1: 0.0056 µε at 20 N / 2 N m,
+        #: 0.10 µε at 100 N / 10 N m).
         self._relin_scale = np.asarray(cfg.relin_threshold, float)
         if cfg.solver != "gn-rti":  # the converging solvers relinearise every moved sample (exact fixed point)
             self._relin_scale = np.zeros(5)
         self.n_relin = 0
         self.n_cycles = 0
+        self.n_restarts = 0
+        self._lost = 0
         self.mhe: MHE | None = None
         self.n_updates = 0
         self.n_failed = 0
@@ -293,10 +303,17 @@ class BearingMHE:
         self._P_prev = P0.copy()
         self._U_prev = None
 
-    def run(self, y, mask, cage, delta_guess, dt, bias=None) -> MHEChunkResult:
+    def run(self, y, mask, cage, delta_guess, dt, bias=None, fallback=None) -> MHEChunkResult:
         """Process n samples: strains ``y`` (n, G) [m/m] (NaN or ``mask`` False: masked), per-row cage phases
         ``cage`` (n, n_rows) [rad], a displacement guess ``delta_guess`` (n, 5) (the UKF's; starts the
-        inverse), intervals ``dt`` (n,) [s] and gauge offsets ``bias`` (n, G) [m/m] subtracted from y."""
+        inverse), intervals ``dt`` (n,) [s] and gauge offsets ``bias`` (n, G) [m/m] (subtracted from y without
+        offset states; the restart value with them).
+
+        ``fallback`` = (loads (n, 5), sigma_loads (n, 5)) of the UKF alongside: when the MHE is lost (the
+        a-priori NIS per gauge of ``lost_nis`` or more over ``lost_segments`` consecutive strides, e.g. a
+        load reversal the single Gauss–Newton step cannot follow, with the Huber loss treating the whole
+        disagreement as outliers), it restarts from the UKF's estimate at the next sample (counted in
+        ``restarts``)."""
         if self.mhe is None:
             raise RuntimeError("BearingMHE.run before start()")
         y = np.asarray(y, float)
@@ -361,6 +378,25 @@ class BearingMHE:
                     solved_k.append(kk)
                 self.n_failed += int(r.failed)
             Fp, Pp = out_F[k_end - 1].copy(), out_P[k_end - 1].copy()
+            # lost detector: the segment's a-priori NIS per gauge (the prior is the segment's first row)
+            if fallback is not None:
+                Hs = Ek if not self.bias_states else np.concatenate(
+                    [Ek, np.broadcast_to(np.eye(G), (m_, G, G))], axis=2)
+                pred = e0 + (prior_F[seg, 5:] if self.bias_states else 0.0)
+                rr = np.where(mk[seg], ym[seg] - pred, 0.0)
+                Sd = np.einsum("kgi,kij,kgj->kg", Hs, prior_P[seg], Hs) + Rk
+                nd = mk[seg].sum()
+                z2 = float((rr ** 2 / Sd).sum() / max(nd, 1))
+                self._lost = self._lost + 1 if z2 > self.config.lost_nis else 0
+                if self._lost >= self.config.lost_segments and k_end < n:
+                    Fl, sl = fallback[0][k_end - 1], fallback[1][k_end - 1]
+                    b0 = Fp[5:] if self.bias_states else None
+                    self.start(Fl, np.diag(np.maximum(sl, 1.0) ** 2), b0=b0,
+                               sigma_b0=np.sqrt(np.maximum(np.diag(Pp)[5:], 0)) if self.bias_states else None)
+                    self.n_restarts += 1
+                    self._lost = 0
+                    Fp, Pp = self._F_prev, self._P_prev
+                    Uk = u0[-1:].copy()
             k = k_end
         self._F_prev, self._P_prev, self._U_prev = Fp.copy(), Pp.copy(), Uk
         # δ at the output loads: between solves the output equals the prior; the solved samples need their own
@@ -393,5 +429,6 @@ class BearingMHE:
         ms = np.asarray(self.ms) if self.ms else np.array([np.nan])
         cyc = self.n_cycles + (self.mhe.n_relin_cycles if self.mhe is not None else 0)
         return {"updates": int(self.n_updates), "failed_updates": int(self.n_failed), "relin_cycles": int(cyc),
+                "lost_restarts": int(self.n_restarts),
                 "ms_per_update": float(np.median(ms)), "ms_per_update_p99": float(np.percentile(ms, 99)),
                 "ms_per_update_mean": float(np.mean(ms))}

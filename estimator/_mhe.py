@@ -158,6 +158,11 @@ class MHESettings:
     #: efficiency under Gaussian noise); None: quadratic cost. Robust to outliers. For a full R the whitening
     #: mixes gauges (Cholesky order), so the loss acts per whitened component, per gauge for a diagonal R.
     huber: float | None = None
+    #: Huber threshold on the whitened process residuals W_q (x_{j+1} − x_j) [-]; None: quadratic. A robust
+    #: process cost lets the window place a jump (a load step) where the data demand it instead of smearing
+    #: it over the random walk; the IRLS weights also enter the GN covariance and, as an inflated Q, the
+    #: arrival update of the interval.
+    huber_process: float | None = None
     #: Lower state bounds, (n_x,) [state units] or None (unbounded). ``-inf`` entries allowed.
     lower: Any = None
     #: Upper state bounds, (n_x,) [state units] or None.
@@ -225,6 +230,8 @@ class MHESettings:
             raise ValueError("dt must be > 0")
         if self.huber is not None and not self.huber > 0:
             raise ValueError("huber threshold must be > 0 or None")
+        if self.huber_process is not None and not self.huber_process > 0:
+            raise ValueError("huber_process threshold must be > 0 or None")
         n = Q.shape[0]
         for name in ("lower", "upper"):
             b = getattr(self, name)
@@ -332,6 +339,17 @@ def _inv_chol_upper(P: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------- NLP building
+def _robust(e, c, Sym):
+    """Cost Σ ρ(e) of whitened residuals ``e`` and the IRLS weights ω (GN Hessian): ρ(e) = e²/2 for
+    ``c`` None, else Huber with threshold c (ω = min(1, c/|e|))."""
+    if c is None or e.shape[0] == 0:
+        return 0.5 * ca.sumsqr(e), Sym.ones(e.shape[0])
+    c = float(c)
+    a = ca.fabs(e)
+    return (ca.sum1(ca.if_else(a <= c, 0.5 * e**2, c * a - 0.5 * c * c)),
+            ca.if_else(a <= c, 1.0, c / ca.fmax(a, c)))
+
+
 class _Problem:
     """The window NLP, built once: solver, GN-Hessian function and the parameter layout."""
 
@@ -398,19 +416,15 @@ class _Problem:
             e_proc.append(ca.mtimes(Wj, X[:, j + 1] - X[:, j]))
         e_proc = ca.vertcat(*e_proc) if e_proc else Sym(0, 1)
         e_arr = ca.vertcat(*[sel[j] * ca.mtimes(Wa, X[:, j] - xbar) for j in range(N)])
-        if st.huber is None:
-            f_meas = 0.5 * ca.sumsqr(e_meas)
-            om = Sym.ones(e_meas.shape[0])
-        else:
-            c = float(st.huber)
-            a = ca.fabs(e_meas)
-            f_meas = ca.sum1(ca.if_else(a <= c, 0.5 * e_meas**2, c * a - 0.5 * c * c))
-            om = ca.if_else(a <= c, 1.0, c / ca.fmax(a, c))
-        f = f_meas + 0.5 * ca.sumsqr(e_proc) + 0.5 * ca.sumsqr(e_arr)
+        f_meas, om = _robust(e_meas, st.huber, Sym)
+        f_proc, om_p = _robust(e_proc, st.huber_process, Sym)
+        self.proc_weights = ca.Function("proc_weights", [w, p], [om_p], ["x", "p"], ["w"])
+        f = f_meas + f_proc + 0.5 * ca.sumsqr(e_arr)
         Jm = ca.jacobian(e_meas, w)
         Jp = ca.jacobian(e_proc, w)
         Ja = ca.jacobian(e_arr, w)
-        Hgn = ca.mtimes(Jm.T, ca.mtimes(ca.diag(om), Jm)) + ca.mtimes(Jp.T, Jp) + ca.mtimes(Ja.T, Ja)
+        Hgn = (ca.mtimes(Jm.T, ca.mtimes(ca.diag(om), Jm)) + ca.mtimes(Jp.T, ca.mtimes(ca.diag(om_p), Jp))
+               + ca.mtimes(Ja.T, Ja))
         Hgn = 0.5 * (Hgn + Hgn.T)  # structurally and numerically symmetric
         self.hess = ca.Function("gn_hess", [w, p], [Hgn], ["x", "p"], ["H"])
         # upper band of the block-tridiagonal GN Hessian in LAPACK upper banded storage ab[u + r - c, c],
@@ -664,6 +678,22 @@ class MHE:
             return self._X[j]
         return None
 
+    def _Q_interval(self, s: int, nxt: _Sample) -> np.ndarray:
+        """Process covariance of the interval s -> s+1 for the arrival predict: Q_d, or with a robust process
+        cost the Gaussian equivalent of its IRLS weights at the last window's solution,
+        (W_qᵀ diag(ω) W_q)⁻¹ (= Q_d where ω = 1)."""
+        c = self.settings.huber_process
+        if c is None:
+            return nxt.Qd
+        a, b = self._smoothed(s), self._smoothed(s + 1)
+        if a is None or b is None:
+            return nxt.Qd
+        e = nxt.Wq @ (b - a)
+        om = np.minimum(1.0, c / np.maximum(np.abs(e), 1e-300))
+        if np.all(om == 1.0):
+            return nxt.Qd
+        return np.linalg.inv(nxt.Wq.T @ (om[:, None] * nxt.Wq))
+
     def _advance_arrival(self, t0: int):
         """Move the arrival prior from sample ``_ta`` to ``t0`` (update with each leaving sample, then
         predict with the next interval's process noise)."""
@@ -671,7 +701,7 @@ class MHE:
             smp = self._buf.popleft()
             self._xa, self._Pa = self._filter_step(self._xa, self._Pa, smp, self._smoothed(self._ta))
             nxt = self._buf[0]  # sample _ta + 1 is in the buffer (t0 <= t)
-            self._Pa = 0.5 * (self._Pa + self._Pa.T) + nxt.Qd  # random-walk predict (= _ukf.predict closed form)
+            self._Pa = 0.5 * (self._Pa + self._Pa.T) + self._Q_interval(self._ta, nxt)  # random-walk predict
             self._ta += 1
 
     # ------------------------------------------------------------------------------------------- step

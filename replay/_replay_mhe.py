@@ -67,7 +67,7 @@ def replay_mhe(path, config, *, ukf=None, callbacks=(), progress=None, t_end=Non
             state["t_prev"] = float(t[-1])
             strain = np.asarray(ch.strain, float)
             mask = ~np.asarray(ch.invalid, bool) & np.isfinite(strain)
-            r = bm.run(strain, mask, ch.cage, ch.delta, dt, bias=ch.bias)
+            r = bm.run(strain, mask, ch.cage, ch.delta, dt, bias=ch.bias, fallback=(ch.loads, ch.sigma_loads))
             sd = np.sqrt(np.maximum(np.einsum("kii->ki", r.P_loads), 0.0))
             out = EstimateChunk(
                 t=t, loads=r.loads, sigma_loads=sd, delta=r.delta,
@@ -116,7 +116,7 @@ def replay_mhe(path, config, *, ukf=None, callbacks=(), progress=None, t_end=Non
         "model": mcfg.model, "huber": mcfg.huber,
         "updates": ms["updates"], "failed_updates": ms["failed_updates"],
         "ms_per_update": ms["ms_per_update"], "ms_per_update_p99": ms["ms_per_update_p99"],
-        "mhe_restarts": state["restarts"],
+        "mhe_restarts": state["restarts"], "lost_restarts": ms["lost_restarts"], "relin_cycles": ms["relin_cycles"],
         "ukf": {k: res[k] for k in ("accuracy", "anees", "anis", "wall_s", "realtime_factor")},
         "mhe_config": mcfg.to_dict(),
     })

@@ -103,6 +103,29 @@ def test_faults_masked_gauges_reported(fe_cache, capsys):
     assert all(np.isfinite(res["accuracy"][n]["rmse"]) for n in ("Fx", "Fy", "Fz", "Mx", "My"))
 
 
+def test_mhe_replay_faults(fe_cache, capsys, tmp_path):
+    """The MHE on the faults log (spikes, NaNs, a 30 ms gap at 1.2 s, gauge 3 dead from 1.8 s): the same
+    outputs as the UKF plus its keys, no failed update left uncounted, the dead gauge reported and dropped."""
+    csv_path = tmp_path / "mhe.csv"
+    assert main(["replay", str(REC / "faults.mcap"), "--estimator", "mhe", "--duration", "2.2", "--csv",
+                 str(csv_path), "--json"]) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["estimator"] == "mhe"
+    assert {"window", "stride", "solver", "failed_updates", "accuracy", "anees", "anis", "wall_s",
+            "realtime_factor", "burn_in_s", "n_samples", "shapes"} <= set(res)
+    assert res["window"] == 40 and res["stride"] == 10 and res["solver"] == "gn-rti"
+    assert res["updates"] == pytest.approx(res["n_samples"] / res["stride"], abs=2)
+    assert isinstance(res["failed_updates"], int)
+    dead = max(res["masked_gauges"].values(), key=lambda d: d["invalid_samples"])
+    assert dead["invalid_samples"] > 0.15 * res["n_samples"]
+    for n in ("Fx", "Fy", "Fz", "Mx", "My"):
+        assert np.isfinite(res["accuracy"][n]["rmse"])
+    assert res["accuracy"]["Mx"]["rmse"] < 100.0 and res["accuracy"]["My"]["rmse"] < 100.0
+    rows = np.genfromtxt(csv_path, delimiter=",", names=True)
+    assert rows.size == res["n_samples"] and np.all(np.isfinite(rows["Fx"]))
+    assert np.all(rows["sigma_Fx"] > 0)
+
+
 def test_bad_input(tmp_path, capsys):
     assert main(["replay", str(tmp_path / "missing.mcap")]) == 2
     assert "missing.mcap" in capsys.readouterr().err
@@ -118,8 +141,14 @@ def test_bad_input(tmp_path, capsys):
 
 
 def test_bench_json(fe_cache, capsys):
-    assert main(["bench", "--samples", "200", "--filterpy-samples", "5", "--json"]) == 0
+    assert main(["bench", "--samples", "200", "--filterpy-samples", "5", "--mhe-samples", "200", "--json"]) == 0
     res = json.loads(capsys.readouterr().out)
+    # the MHE beside the UKF, same run: every solver, and the default's figures at the top level
+    assert set(res["mhe"]) == {"gn-rti", "gn-sqp", "ipopt"}
+    for v in res["mhe"].values():
+        assert v["ms_per_update"] > 0 and v["realtime_factor"] > 0
+    assert res["mhe_ms_per_update"] == res["mhe"]["gn-rti"]["ms_per_update"]
+    assert res["mhe_realtime_factor"] == res["mhe"]["gn-rti"]["realtime_factor"]
     assert {"shapes", "n_sigma", "threads", "ukf_us_per_sample", "filterpy_us_per_sample", "speedup",
             "realtime_factor", "peak_rss_mb_1h"} <= set(res)
     assert res["shapes"] == 6 and res["n_sigma"] == 2 * res["n_states"] + 1
