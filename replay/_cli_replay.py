@@ -1,4 +1,13 @@
-"""``flexbearing replay``: stream a strain log through the UKF, write estimates, report accuracy."""
+"""``flexbearing replay``: stream a strain log through the UKF (or the MHE, or both), write estimates and a
+Rerun recording, report accuracy.
+
+With ``--estimator both`` the log is replayed twice, first by the UKF, then by the MHE, with the same
+config; both runs go into one recording (``--rrd``, runs ``ukf`` and ``mhe``), every other output is
+written per run with the estimator inserted before the suffix (``--out est.mcap`` writes ``est.ukf.mcap``
+and ``est.mhe.mcap``; ``--csv`` likewise), and ``--json`` prints ``{"runs": [ukf, mhe]}`` (plus
+``"recording"`` with ``--rrd``). All outputs are written atomically and together: if a run fails, none is
+written.
+"""
 
 from __future__ import annotations
 
@@ -19,7 +28,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
         "burn-in when the log holds truth topics (simulated logs; the estimator never reads them). "
         "Tuning: docs/estimation.md.")
     p.add_argument("file", help="strain log (.mcap)")
-    p.add_argument("--estimator", choices=("ukf",), default="ukf", help="estimator (default ukf)")
+    p.add_argument("--estimator", choices=("ukf", "mhe", "both"), default="ukf",
+                   help="estimator (default ukf); both: the UKF, then the MHE, into one recording")
     p.add_argument("--shapes", type=int, default=None, help="ring shapes M of the flexible model "
                    "(0: rigid; default from the config, 6)")
     p.add_argument("--config", help="TOML config with [ukf] and [replay] tables (docs/estimation.md)")
@@ -28,11 +38,42 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="replay only the first DURATION s")
     p.add_argument("--recover", action="store_true", help="skip damaged chunks of the log (logged)")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.add_argument("--rrd", metavar="OUT.rrd", help="Rerun recording for offline review (written atomically; "
+                   "docs/recordings.md): open with `rerun OUT.rrd`, summarise with `flexbearing inspect`")
+    p.add_argument("--rrd-fps", type=float, default=50.0, metavar="HZ",
+                   help="frame rate of the geometry (ring, element loads) in the recording [Hz] (default 50)")
     p.set_defaults(handler=run)
     return p
 
 
+def _per_run(path: str | None, label: str, both: bool) -> str | None:
+    """``est.mcap`` -> ``est.ukf.mcap`` when replaying both estimators; unchanged otherwise."""
+    if path is None or not both:
+        return path
+    p = Path(path)
+    return str(p.with_name(f"{p.stem}.{label}{p.suffix}"))
+
+
+def _replay_run(replay, path, cfg, label, ukf, callbacks, progress, t_end):
+    try:
+        return replay(path, cfg, estimator=label, ukf=ukf, callbacks=callbacks, progress=progress, t_end=t_end)
+    except ModuleNotFoundError as e:  # the MHE replay is an optional module
+        if label == "mhe" and (e.name or "").endswith("_replay_mhe"):
+            raise ValueError(f"--estimator {label}: the MHE replay is not available in this installation "
+                             f"({e})") from None
+        raise
+
+
+def _estimator_settings(cfg, label: str) -> dict:
+    if label == "ukf":
+        return cfg.ukf.to_dict()
+    mhe = getattr(cfg, "mhe", None)
+    return mhe.to_dict() if hasattr(mhe, "to_dict") else {}
+
+
 def run(args) -> int:
+    import time
+
     from . import _progress
     from ._estimates import CsvEstimateWriter, EstimateWriter
     from ._log import open_log
@@ -41,6 +82,8 @@ def run(args) -> int:
     path = Path(args.file)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
+    if args.rrd is not None and not (math.isfinite(args.rrd_fps) and args.rrd_fps > 0):
+        raise ValueError(f"--rrd-fps must be a positive frame rate [Hz], got {args.rrd_fps}")
     cfg = load_replay_config(args.config, args.shapes)
     if args.recover:
         from dataclasses import replace
@@ -49,29 +92,76 @@ def run(args) -> int:
     ukf = build_ukf(cfg)
     with open_log(path, recover=cfg.recover) as lg:
         t0_ns = lg.info().time_origin_ns or 0
-    meta = {"source_log": str(path), "source_sha256": file_sha256(path), "shapes": cfg.ukf.shapes,
-            "config": json.dumps(cfg.ukf.to_dict())}
+    both = args.estimator == "both"
+    labels = ("ukf", "mhe") if both else (args.estimator,)
+    sha = file_sha256(path)
+    results = []
+    rec = None
+    rec_info = None
     with contextlib.ExitStack() as stack:
-        writers = []
-        if args.out:
-            writers.append(stack.enter_context(EstimateWriter(
-                args.out, n_gauges=ukf.n_gauges, n_rows=ukf.n_rows, metadata=meta, estimator="ukf",
-                time_origin_ns=t0_ns)))
-        if args.csv:
-            writers.append(stack.enter_context(CsvEstimateWriter(args.csv, n_gauges=ukf.n_gauges,
-                                                                 n_rows=ukf.n_rows)))
-        with _progress.bar(None, f"replay {path.name}", unit="s") as b:
-            def prog(done, total):
-                b.total = round(total, 2)
-                b.n = round(done, 2)
-                b.refresh()
-            res = replay(path, cfg, ukf=ukf, callbacks=tuple(w.write for w in writers), progress=prog,
-                         t_end=args.duration)
+        if args.rrd:
+            from ._rrd import RecordingWriter
+
+            props = {"replay": {"estimators": json.dumps(list(labels)), "shapes": cfg.ukf.shapes,
+                                "theta": cfg.theta, "recover": cfg.recover, "config_file": args.config or "",
+                                "duration_limit_s": args.duration if args.duration is not None else math.nan},
+                     "estimator_settings": {lab: json.dumps(_estimator_settings(cfg, lab)) for lab in labels}}
+            rec = stack.enter_context(RecordingWriter(args.rrd, ukf.measurement, log_path=path, fps=args.rrd_fps,
+                                                      properties=props))
+        for label in labels:
+            meta = {"source_log": str(path), "source_sha256": sha, "shapes": cfg.ukf.shapes,
+                    "config": json.dumps(_estimator_settings(cfg, label))}
+            writers = []
+            out, csv_path = _per_run(args.out, label, both), _per_run(args.csv, label, both)
+            if out:
+                writers.append(stack.enter_context(EstimateWriter(
+                    out, n_gauges=ukf.n_gauges, n_rows=ukf.n_rows, metadata=meta, estimator=label,
+                    time_origin_ns=t0_ns)))
+            if csv_path:
+                writers.append(stack.enter_context(CsvEstimateWriter(csv_path, n_gauges=ukf.n_gauges,
+                                                                     n_rows=ukf.n_rows)))
+            callbacks = tuple(w.write for w in writers)
+            if rec is not None:
+                callbacks += (rec.sink(label),)
+            with _progress.bar(None, f"replay {path.name}" + (f" ({label})" if both else ""), unit="s") as b:
+                def prog(done, total):
+                    b.total = round(total, 2)
+                    b.n = round(done, 2)
+                    b.refresh()
+                results.append(_replay_run(replay, path, cfg, label, ukf, callbacks, prog, args.duration))
+        t_close = time.perf_counter()
+    if rec is not None:
+        tm = rec.timing()
+        n = sum(r["n_samples"] for r in results)
+        wall = sum(r["wall_s"] for r in results)
+        rec_info = {"path": str(args.rrd), "bytes": Path(args.rrd).stat().st_size, "fps": args.rrd_fps,
+                    "exaggeration": rec.exaggeration, "write_s": tm["total_s"], "close_s": tm["close_s"],
+                    "us_per_sample": tm["total_s"] / n * 1e6 if n else None,
+                    "overhead_pct": 100.0 * tm["total_s"] / wall if wall > 0 else None,
+                    "finish_s": time.perf_counter() - t_close}
     if args.json:
-        print(json.dumps(res, indent=2, default=_json_default))
+        doc = {"runs": results} if both else dict(results[0])
+        if rec_info is not None:
+            doc["recording"] = rec_info
+        print(json.dumps(doc, indent=2, default=_json_default))
     else:
-        print(format_summary(res))
+        parts = []
+        for label, res in zip(labels, results):
+            parts.append((f"== {label} ==\n" if both else "") + format_summary(res))
+        if rec_info is not None:
+            parts.append(format_recording(rec_info))
+        print("\n".join(parts))
     return 0
+
+
+def format_recording(info: dict) -> str:
+    """One line about the recording written by ``--rrd``."""
+    us = info["us_per_sample"]
+    pct = info["overhead_pct"]
+    return (f"recording:      {info['path']} ({info['bytes'] / 1e6:.1f} MB, geometry at {info['fps']:g} Hz, "
+            f"deformation x{info['exaggeration']:g}); writing took {info['write_s']:.2f} s"
+            + (f" = {us:.1f} us/sample, {pct:.1f} % of the replay time" if us is not None and pct is not None
+               else ""))
 
 
 def _json_default(v):
