@@ -37,14 +37,11 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def _default_log() -> Path:
-    """The shipped sample log: ``recordings/rig-case-1.mcap`` of the working directory (a clone of the
-    repository) or of the source tree this package runs from."""
-    for base in (Path.cwd(), Path(__file__).resolve().parent.parent):
-        p = base / "recordings" / "rig-case-1.mcap"
-        if p.exists():
-            return p
-    raise FileNotFoundError("no default log recordings/rig-case-1.mcap here: pass --log FILE.mcap (the sample "
-                            "recordings ship with the repository)")
+    """The shipped sample log ``rig-case-1.mcap``: in ``recordings/`` of the working directory (a clone), of
+    the source tree (editable install), or in ``share/flexbearing/recordings`` (wheel); see ``demo``."""
+    from ._cli_demo import find_sample_logs
+
+    return next(p for p in find_sample_logs() if p.name == "rig-case-1.mcap")
 
 
 def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
@@ -105,7 +102,7 @@ def bench_mhe(log_path, shapes=6, n_samples=1000, solvers=("gn-rti", "gn-sqp", "
     ukf = build_ukf(cfg)
     chunks = []
     res = replay(log_path, cfg, ukf=ukf, callbacks=(chunks.append,),
-                 t_end=(n_samples + 200) / 2000.0)
+                 t_end=(n_samples + 400) / 2000.0)
     period = 1.0 / 2000.0
     out = {}
     for solver in solvers:
@@ -114,27 +111,24 @@ def bench_mhe(log_path, shapes=6, n_samples=1000, solvers=("gn-rti", "gn-sqp", "
         ch0 = chunks[0]
         bm.start(ch0.loads[0], np.diag(np.maximum(ch0.sigma_loads[0], 1.0) ** 2),
                  b0=None if ch0.bias is None else ch0.bias[0])
-        done = 0
+        done = 0  # samples timed (after the first block: the NLP's first evaluations, warm-up)
         wall = 0.0
         t_prev = None
-        for ch in chunks:
+        for i, ch in enumerate(chunks):
             if done >= n_lim:
                 break
-            k = min(ch.t.size, n_lim - done)
+            k = ch.t.size if i == 0 else min(ch.t.size, n_lim - done)
             dt = np.r_[period if t_prev is None else ch.t[0] - t_prev, np.diff(ch.t[:k])]
             t_prev = float(ch.t[k - 1])
             mask = ~ch.invalid[:k] & np.isfinite(ch.strain[:k])
             t0 = time.perf_counter()
             bm.run(ch.strain[:k], mask, ch.cage[:k], ch.delta[:k], dt,
                    bias=None if ch.bias is None else ch.bias[:k])
-            if done == 0:  # the first block includes the NLP's first evaluations: time from the second
-                wall = 0.0
-                n0 = k
-            else:
+            if i > 0:
                 wall += time.perf_counter() - t0
-            done += k
+                done += k
         s = bm.summary()
-        n_t = done - n0
+        n_t = done
         out[solver] = {"ms_per_update": s["ms_per_update"], "ms_per_update_p99": s["ms_per_update_p99"],
                        "us_per_sample": wall / n_t * 1e6 if n_t else None,
                        "realtime_factor": n_t * period / wall if wall > 0 else None,
