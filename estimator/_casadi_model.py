@@ -46,7 +46,6 @@ load by at most :math:`K (ε/2)^{3/2}` at contact onset (:meth:`CasadiBearingMod
 
 from __future__ import annotations
 
-import math
 
 import casadi as ca
 import numpy as np
