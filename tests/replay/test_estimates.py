@@ -75,6 +75,9 @@ def test_round_trip_exact(tmp_path, bias, jitter):
     write(path, cs)
     d = read_estimates(path)
     for field in EstimateChunk._fields:
+        if field in ("strain", "strain_pred"):  # for recordings only: the log has the strain
+            assert field not in d
+            continue
         if field == "bias" and not bias:
             assert d["bias"] is None
             continue
