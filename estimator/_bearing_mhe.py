@@ -89,6 +89,10 @@ class BearingMHEConfig:
     #: Gauge offsets as MHE states (random walk with ``[ukf] q_bias``, started from the UKF's offsets with 1σ
     #: ``[ukf] sigma0_bias``); False: the UKF's offsets are subtracted and taken as exact.
     bias_states: bool = True
+    #: The gauges' axial position offsets as MHE states too (constant: random walk with 1e-14 m²/s, started
+    #: at 0 with 1σ ``[ukf] sigma0_position``; the strain's axial derivative from the FE study), instead of a
+    #: white term in R. Needs ``bias_states`` and ``model = "tangent"``.
+    position_states: bool = False
     #: ``"tangent"`` with ``"gn-rti"``: a window sample is relinearised when its guess moved by more than this
     #: from its linearisation point [N, N, N, N m, N m] (0: always, the exact real-time iteration; the
     #: converging solvers always use 0).
@@ -174,42 +178,56 @@ class BearingMHE:
         q = np.asarray(cfg.q_loads if cfg.q_loads is not None else uc.q_loads, float)
         #: Gauge offsets as states (x = [F, b]); else the UKF's offsets are subtracted from the strains.
         self.bias_states = bool(cfg.bias_states)
-        self.n_x = nx = 5 + (G if self.bias_states else 0)
+        self.position_states = bool(cfg.position_states)
+        if self.position_states and not (self.bias_states and ukf.fast.dz and cfg.model == "tangent"):
+            raise ValueError("[mhe] position_states needs bias_states, model = 'tangent' and a strain model with "
+                             "the axial derivative")
+        self.n_x = nx = 5 + (G if self.bias_states else 0) + (G if self.position_states else 0)
+        self._ib = slice(5, 5 + G)  # offsets
+        self._iz = slice(5 + G, 5 + 2 * G)  # axial positions
         self._q_bias = float(uc.q_bias)
         self._sigma0_bias = float(uc.sigma0_bias)
         if self.bias_states:
             q = np.r_[q, np.full(G, self._q_bias)]
+        if self.position_states:
+            q = np.r_[q, np.full(G, 1e-14)]
         sn = uc.noise_rms if cfg.noise_rms is None else cfg.noise_rms
         sm = uc.model_error_rms if cfg.model_error_rms is None else cfg.model_error_rms
         self.R = (sn ** 2 + sm ** 2) * np.eye(G)
         self._r_diag = np.diag(self.R).copy()
         #: Gauge axial-position uncertainty 1σ [m] (the UKF's consider states): each sample's R gets
         #: (∂ε_g/∂z · σ_z)² on its diagonal (0 when the UKF has no position states).
-        self._sigma_z = float(uc.sigma0_position) if (uc.position_states and ukf.fast.dz) else 0.0
+        self._sigma_z0 = float(uc.sigma0_position)
+        self._sigma_z = (self._sigma_z0 if (uc.position_states and ukf.fast.dz and not self.position_states)
+                         else 0.0)
         lim = np.asarray(cfg.load_limit, float)
-        if self.bias_states:
-            lim = np.r_[lim, np.full(G, np.inf)]
+        lim = np.r_[lim, np.full(nx - 5, np.inf)]
         hub = None if not cfg.huber else float(cfg.huber)
         hub_p = None if not cfg.huber_process else float(cfg.huber_process)
         #: State scaling inside the NLP: x = D x_s with D = (1 kN ×3, 100 N m ×2, 1 µε per offset), so the
         #: whitened sensitivities of all states are O(1) (in SI the GN Hessian's diagonal spans 1e17 and
         #: Ipopt stops on tiny search directions).
         self._Q = np.diag(q)
-        self._D = D = np.r_[1e3, 1e3, 1e3, 1e2, 1e2, np.full(nx - 5, 1e-6)]
+        self._D = D = np.r_[1e3, 1e3, 1e3, 1e2, 1e2, np.full(G if self.bias_states else 0, 1e-6),
+                            np.full(G if self.position_states else 0, 1e-4)]  # ... and 0.1 mm
         self.settings = MHESettings(
             Q=np.diag(q / D ** 2), R=self.R, process_noise="density", N=int(cfg.window), S=int(cfg.stride),
             solver=cfg.solver, huber=hub, huber_process=hub_p, lower=-lim / D, upper=lim / D, arrival=cfg.arrival, max_iter=int(cfg.max_iter),
             tol=float(cfg.tol), tol_pr=1e-8, min_step=1e-9, diagonal_weights=True,
-            relin_tol=np.r_[np.full(5, 1e-3), np.full(nx - 5, 0.1)])  # 1 N, 0.1 N m; 0.1 µε (scaled units)
+            relin_tol=np.r_[np.full(5, 1e-3), np.full(G if self.bias_states else 0, 0.1),
+                            np.full(G if self.position_states else 0, 0.01)])  # 1 N, 0.1 N m; 0.1 µε; 1 µm
         xs = ca.SX.sym("x", nx)
         x = ca.DM(D) * xs
-        b_of = (lambda xx: xx[5:]) if self.bias_states else (lambda xx: 0)
+        b_of = (lambda xx: xx[5:5 + G]) if self.bias_states else (lambda xx: 0)
         if cfg.model == "tangent":
             # p = [eps0 (G), E (G·5, column-major), F0 (5), cage (n_rows), u (n_u), S (n_u·5, row-major)]
-            self.n_p = G + 5 * G + 5 + self.n_rows + self.n_u + 5 * self.n_u
+            # ... dε/dz (G)]
+            self.n_p = G + 5 * G + 5 + self.n_rows + self.n_u + 5 * self.n_u + G
             p = ca.SX.sym("p", self.n_p)
             E = ca.reshape(p[G:6 * G], G, 5)
             y = p[:G] + ca.mtimes(E, x[:5] - p[6 * G:6 * G + 5]) + b_of(x)
+            if self.position_states:
+                y = y + p[self.n_p - G:] * x[5 + G:5 + 2 * G]
             self.h = ca.Function("h_tangent", [xs, p], [y], ["x", "p"], ["y"])
             self._relin = self._relinearize
             self._h_jac = self._tangent_np
@@ -248,7 +266,7 @@ class BearingMHE:
         overwritten with the solutions. Also returns (eps0, E, S) for the caller."""
         eps0, E, S, _, dz = tangent_batch(self.fast, F, cage, U, tol=self.config.inverse_tol)
         n = F.shape[0]
-        P = np.hstack([eps0, E.transpose(0, 2, 1).reshape(n, -1), F, cage, U, S.reshape(n, -1)])
+        P = np.hstack([eps0, E.transpose(0, 2, 1).reshape(n, -1), F, cage, U, S.reshape(n, -1), dz])
         return P, eps0, E, S, dz
 
     def _tangent_np(self, x, p):
@@ -257,9 +275,28 @@ class BearingMHE:
         E = p[G:6 * G].reshape(5, G).T
         x = self._D * x
         y = p[:G] + E @ (x[:5] - p[6 * G:6 * G + 5])
+        dz = p[self.n_p - G:]
+        y = y + self._offset(x, dz)
+        return y, self._H(E, dz) * self._D
+
+    def _offset(self, x, dz):
+        """Strain of the gauge-error states of ``x`` (..., n_x) [m/m]: offsets plus dε/dz · z."""
+        if not self.bias_states:
+            return 0.0
+        o = x[..., self._ib]
+        if self.position_states:
+            o = o + dz * x[..., self._iz]
+        return o
+
+    def _H(self, E, dz):
+        """Jacobian (..., G, n_x) of the strains in the physical state: [E, I, diag(dε/dz)]."""
+        G = self.n_g
+        parts = [E]
         if self.bias_states:
-            return y + x[5:], np.hstack([E, np.eye(G)]) * self._D
-        return y, E * self._D
+            parts.append(np.broadcast_to(np.eye(G), E.shape[:-2] + (G, G)))
+        if self.position_states:
+            parts.append(dz[..., :, None] * np.eye(G))
+        return np.concatenate(parts, axis=-1) if len(parts) > 1 else E
 
     def _relinearize(self, X, Pk):
         """Tangents at the window guesses ``X``; a sample whose guess is within ``relin_threshold`` of its
@@ -273,14 +310,14 @@ class BearingMHE:
         if todo.size:
             cage = np.ascontiguousarray(Pk[todo, o:o + nr])
             # Newton from the first-order prediction u0 + S ΔF (S = ∂u/∂F at the old point)
-            S = Pk[todo, o + nr + nu:].reshape(-1, nu, 5)
+            S = Pk[todo, o + nr + nu:o + nr + nu + 5 * nu].reshape(-1, nu, 5)
             U = np.ascontiguousarray(Pk[todo, o + nr:o + nr + nu] + np.einsum("kij,kj->ki", S, dF[todo]))
             out[todo] = self._tangent_params(np.ascontiguousarray(X[todo]), cage, U)[0]
             self.n_relin += int(todo.size)
         return out
 
     # ------------------------------------------------------------------------------------------ running
-    def start(self, F0, P0, b0=None, sigma_b0=None):
+    def start(self, F0, P0, b0=None, sigma_b0=None, z0=None, sigma_z0=None):
         """(Re)start at loads ``F0`` (5,) with covariance ``P0`` (5, 5) (one step before the next sample) and,
         with bias states, gauge offsets ``b0`` (G,) [m/m] with 1σ ``sigma_b0`` (default ``[ukf] sigma0_bias``)."""
         x0 = np.asarray(F0, float)
@@ -292,7 +329,11 @@ class BearingMHE:
             x0 = np.r_[x0, b0]
             Pf = np.zeros((self.n_x, self.n_x))
             Pf[:5, :5] = P0
-            Pf[5:, 5:] = np.diag(np.asarray(sb, float) ** 2)
+            Pf[self._ib, self._ib] = np.diag(np.asarray(sb, float) ** 2)
+            if self.position_states:
+                x0 = np.r_[x0, np.zeros(G) if z0 is None else np.asarray(z0, float)]
+                sz = np.full(G, self._sigma_z0) if sigma_z0 is None else np.broadcast_to(sigma_z0, (G,))
+                Pf[self._iz, self._iz] = np.diag(np.asarray(sz, float) ** 2)
             P0 = Pf
         D = self._D
         if self.mhe is not None:
@@ -336,6 +377,7 @@ class BearingMHE:
         Qd = self._Q  # physical units (the NLP's Q is scaled)
         tangent = self.config.model == "tangent"
         eps_p = np.empty((n, G))
+        dz_p = np.empty((n, G))
         E_p = np.empty((n, G, 5))
         S5 = np.empty((n, 5, 5))
         delta = np.empty((n, 5))
@@ -360,7 +402,7 @@ class BearingMHE:
             pk, e0, Ek, Sk, dzk = self._tangent_params(np.repeat(Fp[None, :5], m_, axis=0), cage[seg], u0)
             Rk = self._r_diag[None, :] + (dzk * self._sigma_z) ** 2  # gauge-position consider term
             Uk = u0[-1:].copy()
-            eps_p[seg], E_p[seg], S5[seg], delta[seg] = e0, Ek, Sk[:, :5, :], u0[:, :5]
+            eps_p[seg], E_p[seg], S5[seg], delta[seg], dz_p[seg] = e0, Ek, Sk[:, :5, :], u0[:, :5], dzk
             for i in range(m_):
                 kk = k + i
                 if tangent:
@@ -380,9 +422,8 @@ class BearingMHE:
             Fp, Pp = out_F[k_end - 1].copy(), out_P[k_end - 1].copy()
             # lost detector: the segment's a-priori NIS per gauge (the prior is the segment's first row)
             if fallback is not None:
-                Hs = Ek if not self.bias_states else np.concatenate(
-                    [Ek, np.broadcast_to(np.eye(G), (m_, G, G))], axis=2)
-                pred = e0 + (prior_F[seg, 5:] if self.bias_states else 0.0)
+                Hs = self._H(Ek, dzk)
+                pred = e0 + self._offset(prior_F[seg], dzk)
                 rr = np.where(mk[seg], ym[seg] - pred, 0.0)
                 Sd = np.einsum("kgi,kij,kgj->kg", Hs, prior_P[seg], Hs) + Rk
                 nd = mk[seg].sum()
@@ -390,9 +431,13 @@ class BearingMHE:
                 self._lost = self._lost + 1 if z2 > self.config.lost_nis else 0
                 if self._lost >= self.config.lost_segments and k_end < n:
                     Fl, sl = fallback[0][k_end - 1], fallback[1][k_end - 1]
-                    b0 = Fp[5:] if self.bias_states else None
-                    self.start(Fl, np.diag(np.maximum(sl, 1.0) ** 2), b0=b0,
-                               sigma_b0=np.sqrt(np.maximum(np.diag(Pp)[5:], 0)) if self.bias_states else None)
+                    sd_ = np.sqrt(np.maximum(np.diag(Pp), 0.0))
+                    kw = {}
+                    if self.bias_states:
+                        kw.update(b0=Fp[self._ib], sigma_b0=sd_[self._ib])
+                    if self.position_states:
+                        kw.update(z0=Fp[self._iz], sigma_z0=sd_[self._iz])
+                    self.start(Fl, np.diag(np.maximum(sl, 1.0) ** 2), **kw)
                     self.n_restarts += 1
                     self._lost = 0
                     Fp, Pp = self._F_prev, self._P_prev
@@ -415,13 +460,13 @@ class BearingMHE:
             idx = mk[k]
             if not idx.any():
                 continue
-            Hk = np.hstack([E_p[k], np.eye(G)])[idx] if self.bias_states else E_p[k][idx]
+            Hk = self._H(E_p[k], dz_p[k])[idx]
             Sk = Hk @ prior_P[k] @ Hk.T + np.diag(R_used[k, idx])
-            pred = eps_p[k] + (prior_F[k, 5:] if self.bias_states else 0.0)
+            pred = eps_p[k] + self._offset(prior_F[k], dz_p[k])
             r_ = ym[k, idx] - pred[idx]
             nis[k] = float(r_ @ np.linalg.solve(Sk, r_))
-        bias_out = out_F[:, 5:].copy() if self.bias_states else (None if bias is None else b)
-        pred_b = prior_F[:, 5:] if self.bias_states else b
+        bias_out = out_F[:, self._ib].copy() if self.bias_states else (None if bias is None else b)
+        pred_b = self._offset(prior_F, dz_p) if self.bias_states else b
         return MHEChunkResult(np.ascontiguousarray(out_F[:, :5]), np.ascontiguousarray(out_P[:, :5, :5]), delta,
                               P_delta, eps_p + pred_b, nis, dof, solved, failed, ms, bias_out)
 

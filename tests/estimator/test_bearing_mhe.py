@@ -124,3 +124,31 @@ def test_config_validation():
     with pytest.raises(ValueError, match="unknown key"):
         BearingMHEConfig.from_dict({"windw": 40})
     assert BearingMHEConfig.from_dict({"window": 50, "load_limit": [1, 2, 3, 4, 5]}).load_limit == (1, 2, 3, 4, 5)
+
+
+def test_position_states_take_up_axial_gauge_offsets(ukf):
+    """Strain of gauges mounted 0.3–0.5 mm off their axial place (first order: ε + dε/dz · Δz, the FE
+    study's derivative; 0.5–1.5 µε here, systematic): with position states the MHE's force error is lower
+    than with the white R term, and the estimated offsets mostly have the sign of the true ones where the
+    strain is most sensitive to them."""
+    K = 600
+    y, cage, F, bias, delta = _data(ukf, K, seed=5)
+    rng = np.random.default_rng(6)
+    dz_true = rng.choice([-1.0, 1.0], ukf.n_gauges) * rng.uniform(3e-4, 5e-4, ukf.n_gauges)
+    U = np.zeros((K, 5 + ukf.fast.n_coords))
+    *_, dedz = tangent_batch(ukf.fast, F, cage, U, tol=1e-6)
+    y = y + dedz * dz_true
+    errs = {}
+    for pos in (False, True):
+        bm = BearingMHE(ukf, BearingMHEConfig(position_states=pos))
+        r = _run(bm, y, cage, delta, F[0], bias)
+        errs[pos] = np.sqrt(((r.loads[200:] - F[200:]) ** 2).mean(0))
+        if pos:
+            z = bm.mhe.window[1][-1][bm._iz] * bm._D[bm._iz]
+            sens = np.abs(dedz).mean(0) * 4e-4 > 0.8e-6  # 0.4 mm moves the strain by > 0.8 µε (noise: 1 µε)
+            assert sens.sum() >= 3
+            agree = np.sign(z[sens]) == np.sign(dz_true[sens])
+            assert agree.mean() >= 0.75, (z, dz_true, sens)
+    assert errs[True][:3].sum() < 0.7 * errs[False][:3].sum(), errs
+    with pytest.raises(ValueError, match="position_states"):
+        BearingMHE(ukf, BearingMHEConfig(position_states=True, bias_states=False))
