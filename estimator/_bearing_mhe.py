@@ -254,6 +254,8 @@ class BearingMHE:
         self.n_relin = 0
         self.n_cycles = 0
         self.n_restarts = 0
+        self.n_unconverged = 0
+        self._last_ok = None
         self._lost = 0
         self.mhe: MHE | None = None
         self.n_updates = 0
@@ -264,8 +266,10 @@ class BearingMHE:
     def _tangent_params(self, F, cage, U):
         """Parameter rows (n, n_p) of the tangent model at loads F (n, 5); ``U`` (n, n_u) warm starts,
         overwritten with the solutions. Also returns (eps0, E, S) for the caller."""
-        eps0, E, S, _, dz = tangent_batch(self.fast, F, cage, U, tol=self.config.inverse_tol)
+        eps0, E, S, ok, dz = tangent_batch(self.fast, F, cage, U, tol=self.config.inverse_tol)
         n = F.shape[0]
+        self._last_ok = ok
+        self.n_unconverged += int((~ok).sum())
         P = np.hstack([eps0, E.transpose(0, 2, 1).reshape(n, -1), F, cage, U, S.reshape(n, -1), dz])
         return P, eps0, E, S, dz
 
@@ -312,7 +316,9 @@ class BearingMHE:
             # Newton from the first-order prediction u0 + S ΔF (S = ∂u/∂F at the old point)
             S = Pk[todo, o + nr + nu:o + nr + nu + 5 * nu].reshape(-1, nu, 5)
             U = np.ascontiguousarray(Pk[todo, o + nr:o + nr + nu] + np.einsum("kij,kj->ki", S, dF[todo]))
-            out[todo] = self._tangent_params(np.ascontiguousarray(X[todo]), cage, U)[0]
+            new = self._tangent_params(np.ascontiguousarray(X[todo]), cage, U)[0]
+            ok = self._last_ok  # an inverse that did not converge keeps the sample's old linearisation
+            out[todo[ok]] = new[ok]
             self.n_relin += int(todo.size)
         return out
 
@@ -336,6 +342,7 @@ class BearingMHE:
                 Pf[self._iz, self._iz] = np.diag(np.asarray(sz, float) ** 2)
             P0 = Pf
         D = self._D
+        self._lost = 0
         if self.mhe is not None:
             self.n_cycles += self.mhe.n_relin_cycles
         self.mhe = MHE(self.h, self.settings, x0 / D, P0 / np.outer(D, D), relinearize=self._relin,
@@ -347,14 +354,14 @@ class BearingMHE:
     def run(self, y, mask, cage, delta_guess, dt, bias=None, fallback=None) -> MHEChunkResult:
         """Process n samples: strains ``y`` (n, G) [m/m] (NaN or ``mask`` False: masked), per-row cage phases
         ``cage`` (n, n_rows) [rad], a displacement guess ``delta_guess`` (n, 5) (the UKF's; starts the
-        inverse), intervals ``dt`` (n,) [s] and gauge offsets ``bias`` (n, G) [m/m] (subtracted from y without
-        offset states; the restart value with them).
+        inverse), intervals ``dt`` (n,) [s] and the UKF's gauge offsets ``bias`` (n, G) [m/m] (subtracted from y
+        without offset states; unused with them).
 
         ``fallback`` = (loads (n, 5), sigma_loads (n, 5)) of the UKF alongside: when the MHE is lost (the
         a-priori NIS per gauge of ``lost_nis`` or more over ``lost_segments`` consecutive strides, e.g. a
         load reversal the single Gauss–Newton step cannot follow, with the Huber loss treating the whole
-        disagreement as outliers), it restarts from the UKF's estimate at the next sample (counted in
-        ``restarts``)."""
+        disagreement as outliers), it restarts from the UKF's loads at the next sample, keeping its own offsets and
+        positions (counted in ``lost_restarts``)."""
         if self.mhe is None:
             raise RuntimeError("BearingMHE.run before start()")
         y = np.asarray(y, float)
@@ -378,6 +385,7 @@ class BearingMHE:
         tangent = self.config.model == "tangent"
         eps_p = np.empty((n, G))
         dz_p = np.empty((n, G))
+        U_p = np.empty((n, self.n_u))
         E_p = np.empty((n, G, 5))
         S5 = np.empty((n, 5, 5))
         delta = np.empty((n, 5))
@@ -403,6 +411,7 @@ class BearingMHE:
             Rk = self._r_diag[None, :] + (dzk * self._sigma_z) ** 2  # gauge-position consider term
             Uk = u0[-1:].copy()
             eps_p[seg], E_p[seg], S5[seg], delta[seg], dz_p[seg] = e0, Ek, Sk[:, :5, :], u0[:, :5], dzk
+            U_p[seg] = u0
             for i in range(m_):
                 kk = k + i
                 if tangent:
@@ -433,7 +442,8 @@ class BearingMHE:
                     Fl, sl = fallback[0][k_end - 1], fallback[1][k_end - 1]
                     sd_ = np.sqrt(np.maximum(np.diag(Pp), 0.0))
                     kw = {}
-                    if self.bias_states:
+                    if self.bias_states:  # the MHE's own offsets and 1σ (measured on steps: restarting from the
+                        # UKF's offsets instead gave Fx RMSE 411 against 247 N, Mx 67 against 46 N m)
                         kw.update(b0=Fp[self._ib], sigma_b0=sd_[self._ib])
                     if self.position_states:
                         kw.update(z0=Fp[self._iz], sigma_z0=sd_[self._iz])
@@ -447,8 +457,7 @@ class BearingMHE:
         # δ at the output loads: between solves the output equals the prior; the solved samples need their own
         ks = np.asarray(solved_k, dtype=int)
         if ks.size:
-            Us = np.zeros((ks.size, self.n_u))
-            Us[:, :5] = delta[ks]
+            Us = U_p[ks].copy()  # warm start: the prior's solution (δ and the modal coordinates)
             _, _, S_s, _, _ = tangent_batch(self.fast, np.ascontiguousarray(out_F[ks, :5]), cage[ks], Us,
                                             tol=self.config.inverse_tol)
             delta[ks] = Us[:, :5]
@@ -474,6 +483,7 @@ class BearingMHE:
         ms = np.asarray(self.ms) if self.ms else np.array([np.nan])
         cyc = self.n_cycles + (self.mhe.n_relin_cycles if self.mhe is not None else 0)
         return {"updates": int(self.n_updates), "failed_updates": int(self.n_failed), "relin_cycles": int(cyc),
+                "unconverged_inverse": int(self.n_unconverged),
                 "lost_restarts": int(self.n_restarts),
                 "ms_per_update": float(np.median(ms)), "ms_per_update_p99": float(np.percentile(ms, 99)),
                 "ms_per_update_mean": float(np.mean(ms))}

@@ -788,7 +788,7 @@ class MHE:
             # iteration can cycle between the two sides without converging; after ``relin_max`` re-solves the
             # visited linearisation point with the lowest exact window cost is taken (``n_relin_cycles``).
             x_lin = x_guess.copy()
-            best = (math.inf, None, None)
+            best = (math.inf, None, None, None, None)
             last = math.inf
             for _ in range(int(st.relin_max)):
                 xs_new = np.asarray(sol["x"]).ravel().reshape(N, n)
@@ -805,14 +805,18 @@ class MHE:
                 par = self._pack(Y, Mk, Pk, self._xa, Wa, sel, Wq, Wy)
                 f_lin = float(pb.cost(x_lin.ravel(), par))  # exact: the tangent equals h at x_lin
                 if f_lin < best[0]:
-                    best = (f_lin, x_lin.copy(), par.copy())
+                    best = (f_lin, x_lin.copy(), par.copy(), list(smps), sol["lam_x"])
                 sol = pb.solver(x0=x_lin.ravel(), p=par, lbx=pb.lbx, ubx=pb.ubx, lam_x0=sol["lam_x"])
                 stats = pb.solver.stats()
             else:
                 if best[1] is not None:
                     self.n_relin_cycles += 1
-                    sol = {"x": ca.DM(best[1].ravel()), "lam_x": sol["lam_x"]}
+                    sol = {"x": ca.DM(best[1].ravel()), "lam_x": best[4]}
                     par = best[2]
+                    smps = best[3]  # the buffer holds the linearisation of the chosen point (arrival update)
+                    off = len(self._buf) - len(smps)
+                    for i, s_ in enumerate(smps):
+                        self._buf[off + i] = s_
                     stats = dict(stats, success=True, return_status="Relinearisation_Cycle")
                 else:
                     stats = dict(stats, success=False, return_status="Relinearisation_Limit")

@@ -23,7 +23,7 @@ import math
 import numba as nb
 import numpy as np
 
-from ._fast_h import _geometry, _geometry_arrays, _inverse_solve, _lu_solve
+from ._fast_h import _geometry, _geometry_arrays, _inverse_solve, _lu_factor, _lu_solve
 
 __all__ = ["tangent_batch"]
 
@@ -113,6 +113,8 @@ def _tangent_kernel(F, cage, U, tol, max_iter, consts, row, coef, M, m0, K, scoe
         it, conv = _inverse_solve(d, c, F[k], max_iter, tol, False, True, Phi, T, Cs, Sn, consts, Jm, perm, rhs,
                                   step, dr0, dz0, Gi, eps_full, Fo, first)
         ok[k] = conv
+        if not conv:  # _inverse_solve factors the Jacobian only when it converged: factor the last one
+            _lu_factor(Jm, perm, nu)
         U[k, :5] = d
         U[k, 5:] = c
         for g in range(n_g):

@@ -52,15 +52,18 @@ def replay_mhe(path, config, *, ukf=None, callbacks=(), progress=None, t_end=Non
             nonlocal nis_sum, nis_dof, n_nis
             tw = time.perf_counter()
             t = np.asarray(ch.t, float)
-            if state["t0"] is None:
+            if state["t0"] is None:  # burn-in as the UKF's: cage revolutions at the first block's mean speed
                 state["t0"] = float(t[0])
-                rate = float(np.mean(np.abs(ch.cage_rate[0])))
-                rev = 2 * math.pi / max(rate, 1e-9)
+                rate = float(np.nanmean(np.abs(ch.cage_rate)))
+                rev = 2 * math.pi / rate if math.isfinite(rate) and rate > 1e-9 else 0.0
                 state["burn_end"] = float(t[0]) + ukf.config.burn_in_revolutions * rev
             tp = state["t_prev"]
-            if tp is None or t[0] - tp > gap_s:
+            if tp is None or t[0] - tp - period > gap_s:  # a gap as the UKF counts it (missing time)
                 P0 = np.diag(np.maximum(np.asarray(ch.sigma_loads[0], float), 1.0) ** 2)
-                bm.start(np.asarray(ch.loads[0], float), P0, b0=None if ch.bias is None else ch.bias[0])
+                kw = {}
+                if tp is not None and bm.position_states:  # the axial positions are constants: keep them
+                    kw.update(z0=bm._F_prev[bm._iz], sigma_z0=np.sqrt(np.diag(bm._P_prev)[bm._iz]))
+                bm.start(np.asarray(ch.loads[0], float), P0, b0=None if ch.bias is None else ch.bias[0], **kw)
                 state["restarts"] += tp is not None
                 tp = None
             dt = np.r_[period if tp is None else t[0] - tp, np.diff(t)]
@@ -117,6 +120,7 @@ def replay_mhe(path, config, *, ukf=None, callbacks=(), progress=None, t_end=Non
         "updates": ms["updates"], "failed_updates": ms["failed_updates"],
         "ms_per_update": ms["ms_per_update"], "ms_per_update_p99": ms["ms_per_update_p99"],
         "mhe_restarts": state["restarts"], "lost_restarts": ms["lost_restarts"], "relin_cycles": ms["relin_cycles"],
+        "unconverged_inverse": ms["unconverged_inverse"],
         "ukf": {k: res[k] for k in ("accuracy", "anees", "anis", "wall_s", "realtime_factor")},
         "mhe_config": mcfg.to_dict(),
     })

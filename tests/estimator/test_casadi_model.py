@@ -112,6 +112,11 @@ def test_tangent_equals_rootfinder_derivative(meas, cm):
         assert _rel((ep - em)[0] / (2 * h[j]), E[0][:, j]) < 1e-5
     # ∂ε/∂z of the gauge positions is returned (the estimator's strain model has it)
     assert np.abs(dz).max() > 0
+    # an inverse stopped before convergence is flagged, and its tangent is that of the last iterate (the
+    # Jacobian there is factored), not garbage: within a factor 2 of the converged one
+    eps1, E1, _, ok1, _ = tangent_batch(fast, F, cage, np.zeros((5, cm.n_u)), tol=1e-9, max_iter=1)
+    assert not ok1.any()
+    assert np.all(np.isfinite(E1)) and np.abs(E1).max() < 2 * np.abs(E).max()
 
 
 def test_smoothing_effect_is_bounded(meas, cm):
