@@ -34,13 +34,14 @@ Bounds: :math:`|F_k| \le` ``load_limit`` (the rig's load envelope), on every win
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
 
 from ._mhe import MHE, MHESettings
+from ._table import TomlTable
 from ._tangent import tangent_batch
 
 __all__ = ["BearingMHEConfig", "BearingMHE", "MHEChunkResult"]
@@ -49,8 +50,10 @@ _SOLVERS = ("gn-rti", "gn-sqp", "ipopt")
 
 
 @dataclass(frozen=True)
-class BearingMHEConfig:
+class BearingMHEConfig(TomlTable):
     """The MHE's tuning (TOML table ``[mhe]``; unknown keys are rejected). Noise defaults follow ``[ukf]``."""
+
+    _TABLE = "[mhe]"
 
     #: Window length N [samples] (states of the last N samples).
     window: int = 40
@@ -114,24 +117,6 @@ class BearingMHEConfig:
             raise ValueError("[mhe] load_limit must be 5 positive values [N, N, N, N m, N m]")
         if self.q_loads is not None and (len(tuple(self.q_loads)) != 5 or not all(v > 0 for v in self.q_loads)):
             raise ValueError("[mhe] q_loads must be 5 positive densities")
-
-    @classmethod
-    def from_dict(cls, d: dict, where: str = "[mhe]") -> "BearingMHEConfig":
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ValueError(f"{where}: unknown key(s) {bad}; known: {sorted(known)}")
-        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
-        try:
-            return cls(**kw)
-        except TypeError as e:
-            raise ValueError(f"{where}: {e}") from None
-
-    def to_dict(self) -> dict:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
-
-    def replace(self, **kw) -> "BearingMHEConfig":
-        return replace(self, **kw)
 
 
 class MHEChunkResult(NamedTuple):

@@ -75,7 +75,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numba as nb
@@ -84,6 +84,7 @@ import numpy as np
 from flexbearing.model._kinematics import nominal_cage_ratio
 from flexbearing.model._measurement import StrainMeasurement
 
+from ._table import TomlTable
 from ._fast_h import FastStrainMeasurement, _geometry, _geometry_arrays, _inverse_solve
 
 log = logging.getLogger("flexbearing.estimator")
@@ -95,11 +96,13 @@ _TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True)
-class BearingUKFConfig:
+class BearingUKFConfig(TomlTable):
     """Tuning of the bearing UKF (TOML section ``[ukf]``; defaults chosen on the simulator, see docs).
 
     Process noise is given as spectral densities q [unit²/s]: the variance added per step is q·Δt.
     """
+
+    _TABLE = "[ukf]"
 
     #: Number of ring shapes M of the flexible model (0: rigid model).
     shapes: int = 6
@@ -213,25 +216,6 @@ class BearingUKFConfig:
                 raise ValueError(f"ukf.{name} must be >= 0, got {getattr(self, name)}")
         if self.noise_rms == 0 and self.model_error_rms == 0:
             raise ValueError("ukf.noise_rms and ukf.model_error_rms cannot both be 0 (R would be singular)")
-
-    @classmethod
-    def from_dict(cls, d: dict, where: str = "[ukf]") -> "BearingUKFConfig":
-        """From a TOML table; unknown keys are rejected with their name."""
-        known = {f.name for f in fields(cls)}
-        bad = sorted(set(d) - known)
-        if bad:
-            raise ValueError(f"{where}: unknown key(s) {bad}; known: {sorted(known)}")
-        kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
-        try:
-            return cls(**kw)
-        except TypeError as e:
-            raise ValueError(f"{where}: {e}") from None
-
-    def to_dict(self) -> dict:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v) for f in fields(self)}
-
-    def replace(self, **kw) -> "BearingUKFConfig":
-        return replace(self, **kw)
 
 
 @dataclass(frozen=True)
