@@ -4,6 +4,10 @@ Run: ``python benchmarks/accuracy_tables.py [--dir DIR] [--seed 11]``: simulates
 duration (reference truth, seed 11) into DIR (kept, reused if present), replays it with ``flexbearing replay
 --shapes M --json`` and prints one Markdown table per scenario: RMSE, normalised RMSE, bias and 2σ coverage
 per load, average NIS per gauge, µs per sample. Also a twin experiment (reduced truth, 4 s, seed 12).
+
+``--calibrate``: also simulates the ``calibration`` scenario of the same seed (the same physical bearing and
+gauges: deviations and sensor errors are drawn per seed), fits it with ``flexbearing calibrate`` and adds a
+row "6 cal" per scenario replayed with ``--calibration`` (not for the twin, whose gauges are nominal).
 """
 
 from __future__ import annotations
@@ -28,9 +32,18 @@ def main():
     ap.add_argument("--dir", default="accuracy-runs")
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--shapes", type=int, nargs="+", default=[0, 4, 6])
+    ap.add_argument("--calibrate", action="store_true", help="add M = 6 rows with a calibration of this seed")
     a = ap.parse_args()
     d = Path(a.dir)
     d.mkdir(exist_ok=True)
+    cal = None
+    if a.calibrate:
+        cal = d / "calibration.toml"
+        if not cal.exists():
+            clog = d / "calibration.mcap"
+            if not clog.exists():
+                _run(["simulate", "--scenario", "calibration", "--seed", str(a.seed), "--out", str(clog)])
+            _run(["calibrate", str(clog), "--out", str(cal)])
     runs = [(s, s, ["--seed", str(a.seed)]) for s in SCEN]
     runs.append(("twin", "rig-case-1", ["--seed", "12", "--duration", "4", "--truth-model", "reduced"]))
     for name, scen, extra in runs:
@@ -40,10 +53,13 @@ def main():
         print(f"\n### {name}\n")
         print("| M | " + " | ".join(f"{x} rmse (nrmse) / bias / cov2σ" for x in LOADS) + " | NIS/gauge | µs/sample |")
         print("|---|" + "---|" * (len(LOADS) + 2))
-        for M in a.shapes:
-            out = d / f"{name}.M{M}.json"
+        rows = [(str(M), f"{name}.M{M}.json", ["--shapes", str(M)]) for M in a.shapes]
+        if cal is not None and name != "twin":
+            rows.append(("6 cal", f"{name}.M6.cal.json", ["--shapes", "6", "--calibration", str(cal)]))
+        for M, fname, opts in rows:
+            out = d / fname
             if not out.exists():
-                out.write_text(_run(["replay", str(log), "--shapes", str(M), "--json"]))
+                out.write_text(_run(["replay", str(log), *opts, "--json"]))
             r = json.loads(out.read_text())
             cells = []
             for x in LOADS:

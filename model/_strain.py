@@ -152,6 +152,66 @@ class StrainModel:
                 + np.einsum("...n,...ng->...g", w[..., a] * Q_z, g[..., 1, :])
         return out
 
+    def calibrated(self, gain=None, dz=None, dpsi=None) -> "StrainModel":
+        """The influence functions of gauges that differ from the nominal ones (a gauge calibration).
+
+        ``gain`` (n_g,) [-] scales gauge g's strain (bridge and gauge-factor error, 1 = nominal); ``dz``
+        (n_g,) [m] moves it axially, to first order through ``G_rz_dz`` (required when ``dz`` is given);
+        ``dpsi`` (n_g,) [rad] moves it along the circumference: the gauge at ψ_g + dψ sees a load at Ψ as
+        the nominal gauge sees one at Ψ − dψ (periodic cubic interpolation of the table). The order is
+        shift, then axial correction, then gain. ``G`` (along the nominal contact angle) follows through the
+        per-row least-squares projection G ≈ c_r·G_r + s_r·G_z (exact for tables made that way); without
+        ``G_rz`` only ``gain`` and ``dpsi`` apply. ``G_rz_dz`` of the result is the shifted, scaled
+        derivative, so the position states stay meaningful around the calibrated place.
+        """
+        n_g = self.layout.n
+
+        def vec(v, name, default):
+            if v is None:
+                return np.full(n_g, default)
+            v = np.asarray(v, float)
+            if v.shape != (n_g,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"calibrated: {name} must be {n_g} finite values, got shape {v.shape}")
+            return v
+
+        gain_v, dz_v, dpsi_v = vec(gain, "gain", 1.0), vec(dz, "dz", 0.0), vec(dpsi, "dpsi", 0.0)
+        if dz is not None and np.any(dz_v != 0) and (self.G_rz is None or self.G_rz_dz is None):
+            raise ValueError("calibrated: an axial gauge shift needs G_rz and G_rz_dz")
+        n = np.size(self.azimuth)
+        rows = np.arange(self.G.shape[0])
+
+        def shift(T):  # T (n_rows, N_S, ..., n_g): column g evaluated at Ψ − dψ_g
+            if T is None or not np.any(dpsi_v):
+                return None if T is None else T.copy()
+            out = np.empty_like(T)
+            u = ((self.azimuth[None, :] - dpsi_v[:, None]) / (2 * np.pi / n)) % n  # (n_g, N_S)
+            j = np.floor(u).astype(np.intp)
+            w = _catmull_rom(u - j)  # (n_g, N_S, 4)
+            for g in range(n_g):
+                Tg = T[..., g]  # (n_rows, N_S, ...)
+                acc = 0.0
+                for a in range(4):
+                    acc = acc + w[g, :, a].reshape((1, n) + (1,) * (Tg.ndim - 2)) * Tg[:, (j[g] + a - 1) % n]
+                out[..., g] = acc
+            return out
+
+        G, Grz, Gdz = shift(self.G), shift(self.G_rz), shift(self.G_rz_dz)
+        if Grz is not None:
+            # projection coefficients of the nominal-angle table on the direction-resolved one, per row
+            proj = []
+            for r in rows:
+                A = self.G_rz[r].transpose(0, 2, 1).reshape(-1, 2)
+                proj.append(np.linalg.lstsq(A, self.G[r].reshape(-1), rcond=None)[0])
+            if Gdz is not None:
+                Grz = Grz + dz_v * Gdz
+            G = np.stack([np.einsum("sdg,d->sg", Grz[r], proj[r]) for r in rows])
+            Grz = Grz * gain_v
+            Gdz = None if Gdz is None else Gdz * gain_v
+        G = G * gain_v
+        meta = dict(self.meta, calibrated={"gain": gain_v.tolist(), "dz_m": dz_v.tolist(),
+                                           "dpsi_rad": dpsi_v.tolist()})
+        return StrainModel(self.azimuth, G, self.layout, Grz, meta, Gdz)
+
     def coarsened(self) -> "StrainModel":
         """Every second grid point (for :func:`interpolation_error`)."""
         G_rz = None if self.G_rz is None else self.G_rz[:, ::2]

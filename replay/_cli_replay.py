@@ -33,6 +33,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--shapes", type=int, default=None, help="ring shapes M of the flexible model "
                    "(0: rigid; default from the config, 6)")
     p.add_argument("--config", help="TOML config with [ukf] and [replay] tables (docs/estimation.md)")
+    p.add_argument("--calibration", metavar="CAL.toml", help="gauge calibration of this bearing "
+                   "(flexbearing calibrate; docs/calibration.md)")
     p.add_argument("--out", help="estimates as MCAP (written atomically)")
     p.add_argument("--csv", help="estimates as CSV (t_s,Fx,...,sigma_Fx,...,nis,...; written atomically)")
     p.add_argument("--duration", type=float, default=None, help="replay only the first DURATION s")
@@ -84,7 +86,7 @@ def run(args) -> int:
         raise FileNotFoundError(f"{path}: no such file")
     if args.rrd is not None and not (math.isfinite(args.rrd_fps) and args.rrd_fps > 0):
         raise ValueError(f"--rrd-fps must be a positive frame rate [Hz], got {args.rrd_fps}")
-    cfg = load_replay_config(args.config, args.shapes)
+    cfg = load_replay_config(args.config, args.shapes, args.calibration)
     if args.recover:
         from dataclasses import replace
 

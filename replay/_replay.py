@@ -30,6 +30,7 @@ import numpy as np
 
 from flexbearing.estimator._bearing_mhe import BearingMHEConfig
 from flexbearing.estimator._bearing_ukf import BearingUKF, BearingUKFConfig
+from flexbearing.estimator._calibration import GaugeCalibration
 from flexbearing.model import ball_set, hbu3
 from flexbearing.model._measurement import StrainMeasurement
 from flexbearing.model._strain import StrainModel
@@ -57,16 +58,26 @@ class ReplayConfig:
     theta: str = "table"
     #: Read the log in recovery mode (skip damaged chunks, logged).
     recover: bool = False
+    #: Gauge calibration of the instrumented bearing (``flexbearing calibrate``; ``[calibration]`` table or
+    #: ``--calibration FILE``), applied to the estimator's bearing and strain model; None: nominal gauges.
+    calibration: GaugeCalibration | None = None
+    #: Where the calibration came from (file name), for the outputs' provenance.
+    calibration_source: str = ""
 
 
-def load_replay_config(path: str | Path | None, shapes: int | None = None) -> ReplayConfig:
-    """Config from a TOML file (tables ``[ukf]`` and ``[replay]``); unknown keys are errors."""
+def load_replay_config(path: str | Path | None, shapes: int | None = None,
+                       calibration: str | Path | None = None) -> ReplayConfig:
+    """Config from a TOML file (tables ``[ukf]``, ``[mhe]``, ``[replay]``, optionally ``[calibration]``);
+    unknown keys are errors. ``calibration``: a separate calibration file (``flexbearing calibrate
+    --out``), which takes precedence over a ``[calibration]`` table of the config. With a calibration and
+    no ``sigma0_position`` in ``[ukf]``, the gauge-position consider states get the calibration's
+    posterior σ (:attr:`GaugeCalibration.position_sigma`) instead of the mounting tolerance."""
     from ._config import ConfigError, read_toml
 
     d = read_toml(path) if path is not None else {}
-    bad = sorted(set(d) - {"ukf", "replay", "mhe"})
+    bad = sorted(set(d) - {"ukf", "replay", "mhe", "calibration", "calibration_provenance"})
     if bad:
-        raise ConfigError(f"{path}: unknown table(s) {bad}; known: [ukf], [replay], [mhe]")
+        raise ConfigError(f"{path}: unknown table(s) {bad}; known: [ukf], [replay], [mhe], [calibration]")
     try:
         ukf = BearingUKFConfig.from_dict(d.get("ukf", {}), where=f"{path}: [ukf]")
     except ValueError as e:
@@ -83,7 +94,21 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None) -> Re
         raise ConfigError(f"{path}: [replay]: unknown key(s) {sorted(set(rp) - known)}; known: {sorted(known)}")
     if rp.get("theta", "table") not in ("table", "series"):
         raise ConfigError(f"{path}: [replay] theta must be 'table' or 'series', got {rp['theta']!r}")
-    return ReplayConfig(ukf=ukf, mhe=mhe, **rp)
+    cal, source = None, ""
+    if calibration is not None:
+        from ._calibrate import read_calibration
+
+        cal, source = read_calibration(calibration), str(calibration)
+    elif "calibration" in d:
+        from flexbearing.estimator._calibration import GaugeCalibration as _GC
+
+        try:
+            cal, source = _GC.from_dict(d["calibration"], where=f"{path}: [calibration]"), str(path)
+        except (ValueError, TypeError) as e:
+            raise ConfigError(str(e) if str(path) in str(e) else f"{path}: [calibration]: {e}") from None
+    if cal is not None and "sigma0_position" not in d.get("ukf", {}):
+        ukf = ukf.replace(sigma0_position=cal.position_sigma)
+    return ReplayConfig(ukf=ukf, mhe=mhe, calibration=cal, calibration_source=source, **rp)
 
 
 def default_strain_model() -> StrainModel:
@@ -105,7 +130,10 @@ def build_ukf(config: ReplayConfig = ReplayConfig()) -> BearingUKF:
     ring = ring.truncated(M, config.ukf.harmonics)
     if M == 0:
         ring = ring.without_uniform()
-    meas = StrainMeasurement(ball_set(hbu3()), ring, default_strain_model())
+    bearing, strain = hbu3(), default_strain_model()
+    if config.calibration is not None:
+        bearing, strain = config.calibration.apply(bearing, strain)
+    meas = StrainMeasurement(ball_set(bearing), ring, strain)
     return BearingUKF(meas, config.ukf, theta=config.theta)
 
 
@@ -382,5 +410,6 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, estimator: str = "ukf
         "n_sqrt_fallback": int(ukf.counters[0]), "n_unconverged": int(ukf.counters[1]),
         "maneuvers": int(ukf.counters[3]),
         "config": config.ukf.to_dict(),
+        "calibration": config.calibration_source or None,
     }
     return out

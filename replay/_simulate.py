@@ -429,6 +429,20 @@ def _steps_levels():
     return lv
 
 
+def _calibration_levels():
+    """A rig calibration programme over the operating envelope, 11 holds: Fx 1, 8 kN, then around Fx 4 kN
+    Fy ±3 kN, the four corners (Fz, My) = (±3 kN, ±1 kNm) and Mx ±1 kNm, and back to Fx 4 kN."""
+    lv = [[1000.0, 0, 0, 0, 0], [8000.0, 0, 0, 0, 0]]
+    for a in (3000.0, -3000.0):
+        lv.append([4000.0, a, 0, 0, 0])
+    for fz, my in ((3000.0, 1000.0), (3000.0, -1000.0), (-3000.0, 1000.0), (-3000.0, -1000.0)):
+        lv.append([4000.0, 0, fz, 0, my])
+    for mx in (1000.0, -1000.0):
+        lv.append([4000.0, 0, 0, mx, 0])
+    lv.append([4000.0, 0, 0, 0, 0])
+    return lv
+
+
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     Scenario("rig-case-1", "paper Table 6 at 1000 rpm: Fx 4.9 kN, Fy -0.7 kN, Fz 0, Mx -0.1 kNm, "
              "My 0.9 kNm (paper sign; -0.9 kNm here)", _paper("rig-case-1"), _const_speed(1000), 2.0),
@@ -448,6 +462,9 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
              "-4 % ± 2 % (periods 0.7-3.1 s)",
              lambda t, T: np.broadcast_to([1500.0, 0, 500.0, 0, 0], np.shape(t) + (5,)).copy(),
              _slip_speed, 4.0, SlipSpec(-0.04, 0.02, (0.7, 1.9, 3.1))),
+    Scenario("calibration", "rig calibration programme, 11 holds: Fx 1 and 8 kN, then around Fx 4 kN "
+             "Fy ±3 kN, (Fz, My) at (±3 kN, ±1 kNm), Mx ±1 kNm; 50 ms ramps, 1000 rpm (flexbearing calibrate)",
+             _levels(_calibration_levels(), 0.05), _const_speed(1000), 5.5),
     Scenario("faults", "rig-case-1 loads with spikes, isolated NaN samples, a gauge dying at 60 % and a "
              "30 ms data gap at 40 % of the log", _paper("rig-case-1"), _const_speed(1000), 2.0,
              faults=True),

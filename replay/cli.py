@@ -16,8 +16,8 @@ from flexbearing import __version__
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every sub-command registered."""
-    from . import (_cli_bench, _cli_compare, _cli_consistency, _cli_demo, _cli_inspect, _cli_observability,
-                   _cli_replay, _cli_ring, _cli_simulate, _cli_solve, _log_cli)
+    from . import (_cli_bench, _cli_calibrate, _cli_compare, _cli_consistency, _cli_demo, _cli_inspect,
+                   _cli_observability, _cli_replay, _cli_ring, _cli_simulate, _cli_solve, _log_cli)
 
     parser = argparse.ArgumentParser(
         prog="flexbearing",
@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for module in (_cli_demo, _cli_solve, _cli_ring, _cli_simulate, _cli_observability, _log_cli, _cli_replay,
-                   _cli_compare, _cli_inspect, _cli_bench, _cli_consistency):
+                   _cli_calibrate, _cli_compare, _cli_inspect, _cli_bench, _cli_consistency):
         module.add_subcommand(sub)
     return parser
 

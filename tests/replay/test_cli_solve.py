@@ -115,3 +115,20 @@ def test_solve_flexible_lowers_peak(capsys):
     assert flex["loads"]["Fx"] == pytest.approx(5000, rel=1e-9)
     assert main(["solve", "--load", "Fx=5000", "--shapes", "11"]) == 2
     assert "M = 10 at most" in capsys.readouterr().err
+
+
+def test_every_subcommand_has_help_and_is_documented(capsys):
+    """`flexbearing CMD --help` works for every sub-command, and docs/cli.md has a section for each."""
+    from pathlib import Path
+
+    from flexbearing.replay.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "cli.md").read_text()
+    for name in sub.choices:
+        with pytest.raises(SystemExit) as e:
+            main([name, "--help"])
+        assert e.value.code == 0, name
+        assert "usage: flexbearing " + name in capsys.readouterr().out, name
+        assert f"`flexbearing {name}" in doc, f"docs/cli.md has no section for `flexbearing {name}`"

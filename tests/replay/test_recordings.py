@@ -12,7 +12,7 @@ REC = Path(__file__).resolve().parents[2] / "recordings"
 TOPICS = ("/strain", "/shaft", "/truth/loads", "/truth/displacement", "/truth/cage")
 
 
-@pytest.mark.parametrize("name,seconds", [("rig-case-1.mcap", 2), ("faults.mcap", 3),
+@pytest.mark.parametrize("name,seconds", [("rig-case-1.mcap", 2), ("faults.mcap", 3), ("calibration.mcap", 2.2),
                                           ("twin-rig-case-1.mcap", 2)])
 def test_sample_logs_as_documented(name, seconds):
     d = log_info(REC / name)
