@@ -27,12 +27,16 @@ resolves (its mean stays near zero). The fitted influence functions also absorb 
 model's own error, which is intended: they are the best strain model of *this* bearing at the nominal
 structure.
 
-The posterior 1σ (from the Gauss–Newton normal matrix at the optimum, scaled by the residual rms) is
-reported per parameter; the filter should carry it (``sigma0_position``), not the mounting tolerance.
+The posterior 1σ is reported per parameter: for (a, c) from the normal matrix of the linear fit at the
+best dψ and preload, for dψ and the preload from the objective's curvature on their grids, each scaled by
+the residual rms over the noise (never below 1). They are conditional (the correlations between the
+gain, dψ and the preload are not propagated), so they understate the uncertainty somewhat. The filter
+should carry them (``sigma0_position``), not the mounting tolerance.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -43,6 +47,8 @@ from flexbearing.model import BallSet, Bearing, ball_set
 from flexbearing.model._flexible import solve_flexible
 from flexbearing.model._ring import RingModel
 from flexbearing.model._strain import StrainModel
+
+log = logging.getLogger("flexbearing.calibrate")
 
 __all__ = ["CalibrationPrior", "GaugeCalibration", "CalibrationData", "fit_calibration"]
 
@@ -116,9 +122,25 @@ class GaugeCalibration:
     residual_rms: np.ndarray = field(default_factory=lambda: np.zeros(0))
     #: Samples used.
     n_samples: int = 0
+    #: Ring shapes M of the model the fit used (0: rigid or not recorded); a replay with another M is
+    #: warned about.
+    shapes: int = 0
 
     def __post_init__(self):
+        if isinstance(self.names, str) or not all(isinstance(x, str) for x in self.names):
+            raise ValueError(f"names: expected a list of gauge names, got {self.names!r}")
+        object.__setattr__(self, "names", tuple(self.names))
         n = len(self.names)
+        for name in ("interference", "sigma_interference"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
+                raise ValueError(f"{name}: expected a finite number [m], got {v!r}")
+            object.__setattr__(self, name, float(v))
+        for name in ("n_samples", "shapes"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"{name}: expected an integer >= 0, got {v!r}")
+            object.__setattr__(self, name, int(v))
         for name in ("gain", "dz", "dpsi", "sigma_gain", "sigma_dz", "sigma_dpsi", "residual_rms"):
             v = np.asarray(getattr(self, name), float)
             if name.startswith(("sigma", "residual")) and v.size == 0:
@@ -133,8 +155,11 @@ class GaugeCalibration:
     @property
     def position_sigma(self) -> float:
         """1σ [m] of the gauges' axial positions after this calibration, for the filter's consider states
-        (``sigma0_position``): the rms of the posterior σ of dz, at least 10 µm."""
-        return max(10e-6, float(np.sqrt(np.mean(self.sigma_dz ** 2)))) if self.sigma_dz.size else 0.29e-3
+        (``sigma0_position``): the rms of the posterior σ of dz, at least 10 µm; the ±0.5 mm mounting
+        tolerance's 0.29 mm when the calibration has no σ (all zero)."""
+        if not np.any(self.sigma_dz > 0):
+            return 0.29e-3
+        return max(10e-6, float(np.sqrt(np.mean(self.sigma_dz ** 2))))
 
     def apply(self, bearing: Bearing, strain: StrainModel) -> tuple[Bearing, StrainModel]:
         """The calibrated bearing (interference) and strain model (gains, positions)."""
@@ -149,14 +174,15 @@ class GaugeCalibration:
                 "dpsi_rad": self.dpsi.tolist(), "interference_m": float(self.interference),
                 "sigma_gain": self.sigma_gain.tolist(), "sigma_dz_m": self.sigma_dz.tolist(),
                 "sigma_dpsi_rad": self.sigma_dpsi.tolist(), "sigma_interference_m": float(self.sigma_interference),
-                "residual_rms": self.residual_rms.tolist(), "n_samples": int(self.n_samples)}
+                "residual_rms": self.residual_rms.tolist(), "n_samples": int(self.n_samples),
+                "shapes": int(self.shapes)}
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "[calibration]") -> "GaugeCalibration":
         keys = {"names": "names", "gain": "gain", "dz_m": "dz", "dpsi_rad": "dpsi", "interference_m": "interference",
                 "sigma_gain": "sigma_gain", "sigma_dz_m": "sigma_dz", "sigma_dpsi_rad": "sigma_dpsi",
                 "sigma_interference_m": "sigma_interference", "residual_rms": "residual_rms",
-                "n_samples": "n_samples"}
+                "n_samples": "n_samples", "shapes": "shapes"}
         unknown = sorted(set(d) - set(keys))
         if unknown:
             raise ValueError(f"{where}: unknown key(s) {unknown}; expected {sorted(keys)}")
@@ -164,10 +190,9 @@ class GaugeCalibration:
             if k not in d:
                 raise ValueError(f"{where}: missing key {k!r}")
         kw = {keys[k]: v for k, v in d.items()}
-        kw["names"] = tuple(str(s) for s in kw["names"])
         try:
             return cls(**kw)
-        except ValueError as e:
+        except (ValueError, TypeError) as e:
             raise ValueError(f"{where} {e}") from None
 
 
@@ -203,6 +228,9 @@ def _gauge_fits(row, psi, Qr, Qz, sm, z, valid, T, run_cols, prior: CalibrationP
     # prior: a ~ N(1, σ_a²), c = a·dz ~ N(0, σ_dz²) (a ≈ 1); offsets and drifts free
     Pd = np.zeros(2 + 2 * n_run)
     Pd[0], Pd[1] = (sig / prior.gain) ** 2, (sig / prior.dz) ** 2
+    # offsets and drifts: practically free (1σ 1000 µε and 1000 µε/s), only so that a gauge without valid
+    # samples in a run still has a solvable (prior-only) fit
+    Pd[2:2 + n_run], Pd[2 + n_run:] = (sig / 1e-3) ** 2, (sig / 1e-3) ** 2
     m = np.zeros_like(Pd)
     m[0] = 1.0
     tail = np.concatenate([run_cols, run_cols * T[:, None]], axis=1)
@@ -239,13 +267,15 @@ def _gauge_fits(row, psi, Qr, Qz, sm, z, valid, T, run_cols, prior: CalibrationP
 
 
 def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel, bearing: Bearing, *,
-                    prior: CalibrationPrior = CalibrationPrior(), gauge_radius: float = 42.0e-3,
+                    prior: CalibrationPrior = CalibrationPrior(), gauge_radius: float = 52.0e-3,
                     noise_rms: float = 1e-6, balls_of: Callable[[Bearing], BallSet] = ball_set,
                     progress: Callable[[int, int], None] | None = None) -> GaugeCalibration:
     """Fit gains, gauge positions and the preload deviation to a run with known loads (module docstring).
 
     ``strain`` must be direction-resolved with ``G_rz_dz`` (the estimator's FE strain model); ``ring`` the
-    estimator's ring model (M shapes); ``noise_rms`` the gauge noise [m/m] that scales the priors.
+    estimator's ring model (M shapes); ``noise_rms`` the gauge noise [m/m] that scales the priors;
+    ``gauge_radius`` [m] converts the circumferential prior and search range to angles (the built-in
+    ring's outer radius, 52 mm).
     Invalid samples (per gauge) get zero weight; samples whose flexible solve fails are dropped.
     """
     if strain.G_rz is None or strain.G_rz_dz is None:
@@ -256,6 +286,13 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
         raise ValueError(f"calibration data has {z_all.shape[1]} gauges, the strain model {n_g}")
     valid = np.asarray(data.valid, bool) & np.isfinite(z_all)
     runs = np.unique(data.run)
+    names = tuple(strain.layout.names) or tuple(f"g{k}" for k in range(n_g))
+    for g in range(n_g):
+        for r in runs:
+            n_ok = int(valid[data.run == r, g].sum())
+            if n_ok < 20:
+                log.warning("calibration: gauge %s has %d valid samples in run %d: its offset and drift there "
+                            "rest on the priors", names[g], n_ok, int(r))
     run_cols = (np.asarray(data.run)[:, None] == runs[None, :]).astype(float)
     T = np.asarray(data.t, float)
     sig = float(noise_rms)
@@ -308,5 +345,12 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
         sdz[g] = math.sqrt(jac @ C[:2, :2] @ jac)
         sdp[g] = math.sqrt(var_dpsi * s2)
         rms[g] = math.sqrt(J / n_w)
-    return GaugeCalibration(tuple(strain.layout.names) or tuple(f"g{k}" for k in range(n_g)), gain, dz, dpsi,
-                            float(di), sg, sdz, sdp, float(sig_di), rms, int(ok.sum()))
+    for name, v, lim in (("preload deviation", di, prior.interference_range),):
+        if lim > 0 and abs(v) >= 0.999 * lim:
+            log.warning("calibration: the %s %.3g m lies at the edge of its search range ±%.3g m", name, v, lim)
+    edge = np.abs(dpsi) * gauge_radius >= 0.999 * prior.circumferential_range
+    if edge.any():
+        log.warning("calibration: circumferential shifts of %s at the edge of the search range ±%.3g m",
+                    ", ".join(np.array(names)[edge]), prior.circumferential_range)
+    return GaugeCalibration(names, gain, dz, dpsi, float(di), sg, sdz, sdp, float(sig_di), rms, int(ok.sum()),
+                            shapes=int(getattr(ring, "M", 0) or 0))

@@ -17,6 +17,7 @@ import contextlib
 import json
 import logging
 import math
+import numbers
 import os
 import tempfile
 import time
@@ -26,6 +27,8 @@ import numpy as np
 
 from flexbearing.estimator._calibration import (CalibrationData, CalibrationPrior, GaugeCalibration,
                                                 fit_calibration)
+
+from ._log import _usual_permissions
 
 log = logging.getLogger("flexbearing.calibrate")
 
@@ -59,7 +62,7 @@ def _gather(path: Path, config, stride: int, skip_s: float | None, progress=None
         keep["cage"].append(ch.cage[sel])
         s = ch.strain[sel] if ch.strain is not None else np.full((int(sel.sum()), ch.used.shape[1]), np.nan)
         keep["strain"].append(s)
-        keep["valid"].append(~ch.invalid[sel] & np.isfinite(s))
+        keep["valid"].append(~ch.invalid[sel] & ~ch.rejected[sel] & np.isfinite(s))
 
     ukf = build_ukf(config)
     res = replay(path, config, ukf=ukf, callbacks=(sink,), progress=progress)
@@ -95,9 +98,17 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
 
     from ._replay import ReplayConfig, default_strain_model
 
+    from flexbearing.estimator._bearing_ukf import BearingUKFConfig
+    from flexbearing.model import _fe
+
     if stride < 1:
         raise ValueError(f"--stride must be >= 1, got {stride}")
-    config = dataclasses.replace(config or ReplayConfig(), calibration=None)
+    config = config or ReplayConfig()
+    if config.calibration is not None:
+        # the fit starts from the nominal gauges: drop the calibration and the position σ it implied
+        log.info("calibrate: the config's [calibration] is ignored (the fit starts from the nominal gauges)")
+        config = dataclasses.replace(config, calibration=None, calibration_source="",
+                                     ukf=config.ukf.replace(sigma0_position=BearingUKFConfig().sigma0_position))
     paths = [Path(p) for p in paths]
     if not paths:
         raise ValueError("calibrate: give at least one log")
@@ -120,9 +131,11 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
 
     meas = build_ukf(config).measurement
     t1 = time.perf_counter()
+    radius = _fe.RingGeometry().outer_radius
     cal = fit_calibration(data, default_strain_model(), meas.ring, hbu3(), prior=prior,
-                          noise_rms=config.ukf.noise_rms)
+                          noise_rms=config.ukf.noise_rms, gauge_radius=radius)
     report = {"logs": runs, "n_samples": int(cal.n_samples), "stride": stride, "shapes": config.ukf.shapes,
+              "gauge_radius_m": radius,
               "gather_s": t1 - t0, "fit_s": time.perf_counter() - t1, "calibration": cal.to_dict()}
     if progress:
         progress(len(paths) + 1, len(paths) + 1)
@@ -131,16 +144,17 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
 
 def _toml_value(v) -> str:
     if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, bool):
+        return json.dumps(v, ensure_ascii=False)  # a TOML basic string: JSON's escapes are TOML's
+    if isinstance(v, (bool, np.bool_)):
         return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
+    if isinstance(v, numbers.Integral):
+        return str(int(v))
+    if isinstance(v, numbers.Real):
+        v = float(v)
         if not math.isfinite(v):
             raise ValueError(f"calibration: cannot write the non-finite value {v}")
         return repr(v)
-    if isinstance(v, (list, tuple)):
+    if isinstance(v, (list, tuple, np.ndarray)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(f"calibration: cannot write {type(v).__name__} to TOML")
 
@@ -156,8 +170,11 @@ def write_calibration(cal: GaugeCalibration, path, provenance: dict | None = Non
         lines += [f"{k} = {_toml_value(v)}" for k, v in provenance.items()]
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
     try:
-        with os.fdopen(fd, "w") as f:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write("\n".join(lines) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+        _usual_permissions(tmp)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

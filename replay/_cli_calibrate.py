@@ -71,8 +71,9 @@ def format_calibration(rep: dict) -> str:
              f"(stride {rep['stride']}; cage tracking {rep['gather_s']:.1f} s, fit {rep['fit_s']:.1f} s)",
              f"preload:        axial interference {c['interference_m'] * 1e6:+.2f} ± "
              f"{c['sigma_interference_m'] * 1e6:.2f} µm from nominal",
-             f"  {'gauge':<14} {'gain':>8} {'± ':>7} {'dz [mm]':>8} {'±':>6} {'ds [mm]':>8} {'±':>6} {'rms [µε]':>8}"]
-    r = 42.0  # gauge radius [mm] of the built-in ring, for the circumferential shift in mm
+             f"  {'gauge':<14} {'gain':>8} {'± ':>7} {'dz [mm]':>8} {'±':>6} {'ds [mm]':>8} {'±':>6} "
+             f"{'rms [µε]':>8}"]
+    r = rep["gauge_radius_m"] * 1e3  # gauge radius [mm], for the circumferential shift in mm
     for k, name in enumerate(c["names"]):
         lines.append(f"  {name:<14} {c['gain'][k]:8.4f} {c['sigma_gain'][k]:7.4f} {c['dz_m'][k] * 1e3:+8.3f} "
                      f"{c['sigma_dz_m'][k] * 1e3:6.3f} {c['dpsi_rad'][k] * r:+8.3f} {c['sigma_dpsi_rad'][k] * r:6.3f} "

@@ -108,6 +108,9 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None,
             raise ConfigError(str(e) if str(path) in str(e) else f"{path}: [calibration]: {e}") from None
     if cal is not None and "sigma0_position" not in d.get("ukf", {}):
         ukf = ukf.replace(sigma0_position=cal.position_sigma)
+    if cal is not None and cal.shapes and cal.shapes != ukf.shapes:
+        log.warning("%s: the calibration was fitted with M = %d ring shapes, the replay uses M = %d; "
+                    "refit it with the same [ukf] shapes", source, cal.shapes, ukf.shapes)
     return ReplayConfig(ukf=ukf, mhe=mhe, calibration=cal, calibration_source=source, **rp)
 
 

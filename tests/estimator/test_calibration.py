@@ -104,19 +104,26 @@ def test_fit_recovers_known_calibration(sm):
     b = hbu3().replace(axial_interference=hbu3().axial_interference + true_di)
     balls, st = _balls_state(F, cage, b)
     cal_sm = sm.calibrated(true_gain, true_dz, true_dpsi)
-    t = np.arange(K) * 5e-3
-    offs = rng.uniform(-10e-6, 10e-6, n_g)
-    z = cal_sm.strain_rz(balls.row, st.azimuth, st.Q_r, st.Q_z) + offs + 1e-6 * rng.standard_normal((K, n_g))
+    # two runs (power-ups): their own offsets, a drift in the second, and gauge 5 dead in the second
+    run = (np.arange(K) >= K // 2).astype(int)
+    t = np.where(run == 0, np.arange(K), np.arange(K) - K // 2) * 5e-3
+    offs = rng.uniform(-10e-6, 10e-6, (2, n_g))
+    drift = np.where(run[:, None] == 1, 2e-6 * t[:, None], 0.0)
+    z = (cal_sm.strain_rz(balls.row, st.azimuth, st.Q_r, st.Q_z) + offs[run] + drift
+         + 1e-6 * rng.standard_normal((K, n_g)))
     valid = np.ones_like(z, bool)
     valid[::17, 3] = False  # masked samples are left out, not fitted
+    valid[run == 1, 5] = False
     z[~valid] = np.nan
-    data = CalibrationData(F, cage, z, valid, t, np.zeros(K, int))
+    data = CalibrationData(F, cage, z, valid, t, run)
     cal = fit_calibration(data, sm, default_ring_model().truncated(6), hbu3())
     assert cal.n_samples == K
-    np.testing.assert_allclose(cal.gain, true_gain, atol=3e-3)
-    np.testing.assert_allclose(cal.dz, true_dz, atol=0.25e-3)
-    np.testing.assert_allclose(cal.dpsi * 42e-3, true_dpsi * 42e-3, atol=0.2e-3)
-    assert np.all(cal.sigma_dz < 0.1e-3) and np.all(cal.sigma_dpsi * 42e-3 < 0.1e-3)
+    full = np.arange(n_g) != 5  # gauge 5 has only the first run
+    np.testing.assert_allclose(cal.gain[full], true_gain[full], atol=3e-3)
+    np.testing.assert_allclose(cal.dz[full], true_dz[full], atol=0.25e-3)
+    np.testing.assert_allclose(cal.dpsi[full] * 42e-3, true_dpsi[full] * 42e-3, atol=0.2e-3)
+    assert np.all(cal.sigma_dz[full] < 0.1e-3) and np.all(cal.sigma_dpsi[full] * 42e-3 < 0.1e-3)
+    assert cal.sigma_gain[5] > 2 * cal.sigma_gain[full].max()  # half the data, half the load programme
     assert cal.interference == pytest.approx(true_di, abs=0.3e-6)
     for name, est, true, sig in (("gain", cal.gain, true_gain, cal.sigma_gain), ("dz", cal.dz, true_dz, cal.sigma_dz),
                                  ("dpsi", cal.dpsi, true_dpsi, cal.sigma_dpsi)):
@@ -154,6 +161,15 @@ def test_calibration_table_roundtrip_and_errors(sm):
     other = GaugeCalibration.from_dict(dict(d, names=[f"g{k}" for k in range(8)]))
     with pytest.raises(ValueError, match="do not match the gauges"):
         other.apply(hbu3(), sm)
+    with pytest.raises(ValueError, match="interference: expected a finite number"):
+        GaugeCalibration.from_dict(dict(d, interference_m=float("nan")))
+    with pytest.raises(ValueError, match="names: expected a list of gauge names"):
+        GaugeCalibration.from_dict(dict(d, names="abcdefgh"))
+    with pytest.raises(ValueError, match="n_samples: expected an integer"):
+        GaugeCalibration.from_dict(dict(d, n_samples=1.5))
+    # no posterior σ recorded: the filter gets the mounting tolerance back
+    bare = GaugeCalibration.from_dict({k: d[k] for k in ("names", "gain", "dz_m", "dpsi_rad")})
+    assert bare.position_sigma == 0.29e-3
 
 
 def test_fit_contract_errors(sm):

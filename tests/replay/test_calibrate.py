@@ -3,13 +3,14 @@
 End to end on the real FE models: a short simulated calibration run of the bearing of the shipped sample
 log (seed 1: same deviations and gauges), fitted, then the shipped rig-case-1 log replayed with and
 without it. Without it the gauges' mounting and gain errors bias the forces (Fx ≈ 600 N RMSE); with it
-the targets of issue 5 hold (measured: Fx 153, Fy 130, Fz 151 N, Mx 13, My 33 N m). Plus the file format
+the targets of issue 5 hold (measured: Fx 198, Fy 130, Fz 142 N, Mx 13, My 32 N m). Plus the file format
 and its error paths.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -35,8 +36,14 @@ def _cal(**kw):
 
 def test_file_roundtrip_atomic_and_config(tmp_path):
     p = tmp_path / "cal.toml"
-    write_calibration(_cal(), p, {"logs": ["a.mcap"], "stride": 4})
+    write_calibration(_cal(), p, {"logs": ["rüttel-prüfstand ✓ 😀.mcap"], "stride": np.int64(4)})
     assert [f.name for f in tmp_path.iterdir()] == ["cal.toml"]  # no temporary left behind
+    umask = os.umask(0)
+    os.umask(umask)
+    assert p.stat().st_mode & 0o777 == 0o666 & ~umask  # as open() would make it, not mkstemp's 0600
+    from flexbearing.replay._config import read_toml
+
+    assert read_toml(p)["calibration_provenance"]["logs"] == ["rüttel-prüfstand ✓ 😀.mcap"]
     back = read_calibration(p)
     np.testing.assert_array_equal(back.dz, _cal().dz)
     assert back.interference == 1.5e-6 and back.names == NAMES
@@ -59,7 +66,7 @@ def test_file_errors_name_the_file(tmp_path):
         read_calibration(p)
     bad = tmp_path / "bad.toml"
     write_calibration(_cal(), bad)
-    bad.write_text(bad.read_text().replace("gain = [", "gain = [1.0, "))
+    bad.write_text(bad.read_text().replace("\ngain = [", "\ngain = [1.0, "))
     with pytest.raises(ConfigError, match=r"bad.toml: \[calibration\] gain: expected 8 finite values"):
         read_calibration(bad)
     cfg = tmp_path / "cfg.toml"
@@ -104,8 +111,15 @@ def test_calibration_fixes_the_shipped_log(reference_fe, tmp_path, capsys):
     with open_log(clog) as lg:
         truth = lg.read_metadata()["flexbearing.truth"]
     gain = np.array(json.loads(truth["sensor"])["gain"])
+    dev = json.loads(truth["deviations"])
     np.testing.assert_allclose(c.gain, gain, atol=0.02)
     assert np.all(c.residual_rms < 1.5e-6)
+    # the places and the preload against the simulator's draws (its sign conventions; measured: correlation
+    # 0.60 axial, 0.70 circumferential, preload 1.2 against 2.0 µm; the fit also absorbs model error)
+    assert np.corrcoef(c.dz, dev["gauge_dz_m"])[0, 1] > 0.4
+    assert np.corrcoef(c.dpsi, dev["gauge_dpsi_rad"])[0, 1] > 0.4
+    assert c.interference == pytest.approx(dev["axial_interference_m"], abs=1.5e-6)
+    assert c.shapes == 6
     out = {}
     for label, extra in (("nominal", []), ("calibrated", ["--calibration", str(cal)])):
         assert main(["replay", str(REC / "rig-case-1.mcap"), "--json", *extra]) == 0
@@ -113,7 +127,7 @@ def test_calibration_fixes_the_shipped_log(reference_fe, tmp_path, capsys):
     assert out["calibrated"]["calibration"] == str(cal) and out["nominal"]["calibration"] is None
     acc, nom = out["calibrated"]["accuracy"], out["nominal"]["accuracy"]
     # issue 5's rig-case targets hold with the calibration ...
-    assert acc["Fx"]["rmse"] <= 300 and acc["Fy"]["rmse"] <= 750 and acc["Fz"]["rmse"] <= 750
+    assert acc["Fx"]["rmse"] <= 300 and acc["Fy"]["rmse"] <= 300 and acc["Fz"]["rmse"] <= 300
     assert acc["Mx"]["rmse"] <= 250 and acc["My"]["rmse"] <= 250
     # ... and the forces are at least twice as accurate as with the nominal gauges
     for k in ("Fx", "Fz"):
