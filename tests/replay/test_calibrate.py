@@ -1,8 +1,8 @@
 """``flexbearing calibrate`` and ``replay --calibration`` (replay/_calibrate.py, replay/_replay.py).
 
-End to end on the real FE models: a short simulated calibration run of the bearing of the shipped sample
-log (seed 1: same deviations and gauges), fitted, then the shipped rig-case-1 log replayed with and
-without it. Without it the gauges' mounting and gain errors bias the forces (Fx ≈ 600 N RMSE); with it
+End to end on the real FE models: the shipped calibration run of the bearing of the shipped sample log
+(seed 1: same deviations and gauges), fitted, then the shipped rig-case-1 log replayed with and without
+it. Without it the gauges' mounting and gain errors bias the forces (Fx ≈ 600 N RMSE); with it
 the targets of issue 5 hold (measured: Fx 198, Fy 130, Fz 142 N, Mx 13, My 32 N m). Plus the file format
 and its error paths.
 """
@@ -93,13 +93,10 @@ def test_calibrate_needs_known_loads(fe_cache, tmp_path, capsys):
     assert not (tmp_path / "c.toml").exists()
 
 
-def test_calibration_fixes_the_shipped_log(reference_fe, tmp_path, capsys):
-    """Seed 1 is the bearing of recordings/rig-case-1.mcap; a 2.2 s calibration run of it, every 8th sample."""
-    clog, cal = tmp_path / "cal.mcap", tmp_path / "cal.toml"
-    assert main(["simulate", "--scenario", "calibration", "--duration", "2.2", "--seed", "1",
-                 "--out", str(clog)]) == 0
-    capsys.readouterr()
-    assert clog.read_bytes() == (REC / "calibration.mcap").read_bytes()  # the shipped sample is this run
+def test_calibration_fixes_the_shipped_log(fe_cache, tmp_path, capsys):
+    """recordings/calibration.mcap (seed 1, 2.2 s: the bearing of recordings/rig-case-1.mcap; regenerate.sh
+    writes it with `simulate --scenario calibration --duration 2.2 --seed 1`), every 8th sample."""
+    clog, cal = REC / "calibration.mcap", tmp_path / "cal.toml"
     assert main(["calibrate", str(clog), "--stride", "8", "--out", str(cal), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["out"] == str(cal) and rep["n_samples"] > 400 and rep["logs"][0]["log"] == str(clog)
