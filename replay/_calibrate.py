@@ -13,13 +13,10 @@ The result is written as a TOML file with one table ``[calibration]`` (written a
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import math
 import numbers
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -28,16 +25,16 @@ import numpy as np
 from flexbearing.estimator._calibration import (CalibrationData, CalibrationPrior, GaugeCalibration,
                                                 fit_calibration)
 
-from ._log import _usual_permissions
+from ._ringfile import _atomic_write
 
 log = logging.getLogger("flexbearing.calibrate")
 
 __all__ = ["calibrate", "read_calibration", "write_calibration"]
 
 
-def _gather(path: Path, config, stride: int, skip_s: float | None, progress=None):
+def _gather(path: Path, config, ukf, stride: int, skip_s: float | None, progress=None):
     from ._log import open_log
-    from ._replay import build_ukf, replay
+    from ._replay import replay
 
     with open_log(path, recover=config.recover) as lg:
         topics = {t.name for t in lg.topics}
@@ -64,7 +61,6 @@ def _gather(path: Path, config, stride: int, skip_s: float | None, progress=None
         keep["strain"].append(s)
         keep["valid"].append(~ch.invalid[sel] & ~ch.rejected[sel] & np.isfinite(s))
 
-    ukf = build_ukf(config)
     res = replay(path, config, ukf=ukf, callbacks=(sink,), progress=progress)
     if not keep["t"]:
         raise ValueError(f"{path}: no usable samples (every sample gated or the log too short)")
@@ -96,7 +92,7 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
 
     from flexbearing.model import hbu3
 
-    from ._replay import ReplayConfig, default_strain_model
+    from ._replay import ReplayConfig
 
     from flexbearing.estimator._bearing_ukf import BearingUKFConfig
     from flexbearing.model import _fe
@@ -112,12 +108,15 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
     paths = [Path(p) for p in paths]
     if not paths:
         raise ValueError("calibrate: give at least one log")
+    from ._replay import build_ukf
+
     t0 = time.perf_counter()
+    ukf = build_ukf(config)  # tracks the cage on every log (each replay starts it afresh)
     parts, runs = [], []
     for k, p in enumerate(paths):
         if not p.exists():
             raise FileNotFoundError(f"{p}: no such file")
-        t, F, d, res = _gather(p, config, stride, skip_s, None)
+        t, F, d, res = _gather(p, config, ukf, stride, skip_s, None)
         parts.append((t, F, d, np.full(t.size, k)))
         runs.append({"log": str(p), "samples_used": int(t.size), "replay_anis_per_gauge": res.get("anis_per_dof"),
                      "from_s": float(t[0]), "to_s": float(t[-1])})
@@ -127,12 +126,9 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
                            np.concatenate([p[2]["strain"] for p in parts]),
                            np.concatenate([p[2]["valid"] for p in parts]), np.concatenate([p[0] for p in parts]),
                            np.concatenate([p[3] for p in parts]))
-    from ._replay import build_ukf
-
-    meas = build_ukf(config).measurement
     t1 = time.perf_counter()
     radius = _fe.RingGeometry().outer_radius
-    cal = fit_calibration(data, default_strain_model(), meas.ring, hbu3(), prior=prior,
+    cal = fit_calibration(data, ukf.measurement.strain, ukf.measurement.ring, hbu3(), prior=prior,
                           noise_rms=config.ukf.noise_rms, gauge_radius=radius)
     report = {"logs": runs, "n_samples": int(cal.n_samples), "stride": stride, "shapes": config.ukf.shapes,
               "gauge_radius_m": radius,
@@ -168,18 +164,7 @@ def write_calibration(cal: GaugeCalibration, path, provenance: dict | None = Non
     if provenance:
         lines += ["", "[calibration_provenance]"]
         lines += [f"{k} = {_toml_value(v)}" for k, v in provenance.items()]
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent if str(path.parent) else ".")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write("\n".join(lines) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        _usual_permissions(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    _atomic_write(path, lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n", encoding="utf-8"))
 
 
 def read_calibration(path) -> GaugeCalibration:
