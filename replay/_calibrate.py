@@ -177,7 +177,14 @@ def read_calibration(path) -> GaugeCalibration:
         raise ConfigError(f"{path}: no [calibration] table (write one with flexbearing calibrate --out)")
     if bad:
         raise ConfigError(f"{path}: unknown table(s) {bad}; known: [calibration], [calibration_provenance]")
+    return calibration_from_table(d["calibration"], path)
+
+
+def calibration_from_table(table: dict, path) -> GaugeCalibration:
+    """A ``[calibration]`` table read from the TOML file ``path``; errors name the file and the key."""
+    from ._config import ConfigError
+
     try:
-        return GaugeCalibration.from_dict(d["calibration"], where=f"{path}: [calibration]")
+        return GaugeCalibration.from_dict(table, where=f"{path}: [calibration]")
     except (ValueError, TypeError) as e:
         raise ConfigError(str(e) if str(path) in str(e) else f"{path}: [calibration]: {e}") from None

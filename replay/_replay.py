@@ -94,18 +94,13 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None,
         raise ConfigError(f"{path}: [replay]: unknown key(s) {sorted(set(rp) - known)}; known: {sorted(known)}")
     if rp.get("theta", "table") not in ("table", "series"):
         raise ConfigError(f"{path}: [replay] theta must be 'table' or 'series', got {rp['theta']!r}")
+    from ._calibrate import calibration_from_table, read_calibration
+
     cal, source = None, ""
     if calibration is not None:
-        from ._calibrate import read_calibration
-
         cal, source = read_calibration(calibration), str(calibration)
     elif "calibration" in d:
-        from flexbearing.estimator._calibration import GaugeCalibration as _GC
-
-        try:
-            cal, source = _GC.from_dict(d["calibration"], where=f"{path}: [calibration]"), str(path)
-        except (ValueError, TypeError) as e:
-            raise ConfigError(str(e) if str(path) in str(e) else f"{path}: [calibration]: {e}") from None
+        cal, source = calibration_from_table(d["calibration"], path), str(path)
     if cal is not None and "sigma0_position" not in d.get("ukf", {}):
         ukf = ukf.replace(sigma0_position=cal.position_sigma)
     if cal is not None and cal.shapes and cal.shapes != ukf.shapes:
