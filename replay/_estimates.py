@@ -73,7 +73,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from . import _proto
-from ._log import LogError, _usual_permissions, _version
+from ._log import CommitOnExit, LogError, _usual_permissions, _version
 
 __all__ = [
     "CSV_COLUMNS", "CsvEstimateWriter", "EstimateChunk", "EstimateFileError", "EstimateWriter",
@@ -330,20 +330,11 @@ class _AtomicFile:
             self.tmp.unlink()
 
 
-class _AtomicWriter:
-    """Context-manager protocol shared by the two writers (commit on success, else discard)."""
+class _AtomicWriter(CommitOnExit):
+    """Close and abort shared by the two writers (commit on success, else discard)."""
 
     _out: _AtomicFile
     _closed: bool
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     def _finish(self) -> None:
         """Write the end of the file (before fsync and rename)."""

@@ -275,7 +275,21 @@ def _strain_factor(units: str, path, topic: str | None = _STRAIN) -> float:
 # --------------------------------------------------------------------------------------------
 # Writer
 # --------------------------------------------------------------------------------------------
-class StrainLogWriter:
+class CommitOnExit:
+    """Context-manager protocol of the atomic writers: ``close()`` (finish, rename onto the target) when the
+    block ends normally, ``abort()`` (discard the temporary file) when it raises."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class StrainLogWriter(CommitOnExit):
     """Write a strain log atomically.
 
     The file is written to a temporary name in the target folder and renamed onto ``path`` by
@@ -328,16 +342,6 @@ class StrainLogWriter:
         except BaseException:
             self.abort()
             raise
-
-    # -- context manager ------------------------------------------------------------------
-    def __enter__(self) -> StrainLogWriter:
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     def close(self) -> None:
         """Finish the MCAP (index, footer), fsync and rename onto the target path."""

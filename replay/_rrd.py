@@ -101,6 +101,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._log import CommitOnExit
+
 log = logging.getLogger("flexbearing.replay.rrd")
 
 __all__ = ["RecordingWriter", "TIMELINE", "FORMAT_NAME", "FORMAT_VERSION", "ELEMENT_CHART_N_PER_UNIT"]
@@ -438,7 +440,7 @@ class _Sink:
                 "write_s": self.seconds}
 
 
-class RecordingWriter:
+class RecordingWriter(CommitOnExit):
     """Write a Rerun recording (``.rrd``) of one or more replays of a strain log, atomically.
 
     Parameters
@@ -724,15 +726,6 @@ class RecordingWriter:
         return {"runs": {k: {"seconds": s.seconds, "samples": s.n_samples} for k, s in self._sinks.items()},
                 "close_s": self.close_s,
                 "total_s": sum(s.seconds for s in self._sinks.values()) + self.close_s}
-
-    def __enter__(self) -> "RecordingWriter":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     def close(self) -> None:
         """Flush the runs, write truth, blueprint and properties, close the stream and rename the file."""
