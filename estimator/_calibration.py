@@ -296,7 +296,12 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
     run_cols = (np.asarray(data.run)[:, None] == runs[None, :]).astype(float)
     T = np.asarray(data.t, float)
     sig = float(noise_rms)
+    n_steps, done = 1, [0]
+
     def fit_all(di):
+        done[0] += 1
+        if progress:
+            progress(done[0], n_steps)
         b = bearing.replace(axial_interference=bearing.axial_interference + di)
         balls = balls_of(b)
         psi, Qr, Qz, ok = _element_loads(balls, ring, data.loads, data.cage)
@@ -304,25 +309,16 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
         out = _gauge_fits(balls.row, psi, Qr, Qz, strain, z_all, use, T, run_cols, prior, gauge_radius, sig)
         return sum(o[0] for o in out), [(o, use[:, g]) for g, o in enumerate(out)], ok
 
-    steps = [0]
-
-    def objective(di):
-        steps[0] += 1
-        if progress:
-            progress(steps[0], n_steps)
-        return fit_all(di)
-
-    n_steps = 1
     if prior.interference_range > 0:
         # coarse grid, parabola, then a grid a quarter as wide around the vertex and a second parabola
         n_pts = max(3, prior.interference_points | 1)
         n_steps = 2 * n_pts + 1
         grid = np.linspace(-prior.interference_range, prior.interference_range, n_pts)
-        Js = np.array([objective(d)[0] for d in grid])
+        Js = np.array([fit_all(d)[0] for d in grid])
         d1 = _parabola_min(grid, Js)
         h = (grid[1] - grid[0]) / 4
         grid = d1 + h * (np.arange(n_pts) - n_pts // 2)
-        Js = np.array([objective(d)[0] for d in grid])
+        Js = np.array([fit_all(d)[0] for d in grid])
         di = _parabola_min(grid, Js)
         k = int(np.clip(np.argmin(Js), 1, n_pts - 2))
         curv = (Js[k - 1] - 2 * Js[k] + Js[k + 1]) / h ** 2
@@ -331,7 +327,7 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
         sig_di = math.sqrt(2 * sig ** 2 * s2 / curv) if curv > 0 else prior.interference_range
     else:
         di, sig_di = 0.0, 0.0
-    _, out, ok = objective(di)
+    _, out, ok = fit_all(di)
     gain, dz, dpsi, sg, sdz, sdp, rms = (np.zeros(n_g) for _ in range(7))
     for g, ((J, x, N, dbest, var_dpsi), w) in enumerate(out):
         n_w = max(1.0, w.sum())
@@ -345,9 +341,9 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
         sdz[g] = math.sqrt(jac @ C[:2, :2] @ jac)
         sdp[g] = math.sqrt(var_dpsi * s2)
         rms[g] = math.sqrt(J / n_w)
-    for name, v, lim in (("preload deviation", di, prior.interference_range),):
-        if lim > 0 and abs(v) >= 0.999 * lim:
-            log.warning("calibration: the %s %.3g m lies at the edge of its search range ±%.3g m", name, v, lim)
+    if prior.interference_range > 0 and abs(di) >= 0.999 * prior.interference_range:
+        log.warning("calibration: the preload deviation %.3g m lies at the edge of its search range ±%.3g m",
+                    di, prior.interference_range)
     edge = np.abs(dpsi) * gauge_radius >= 0.999 * prior.circumferential_range
     if edge.any():
         log.warning("calibration: circumferential shifts of %s at the edge of the search range ±%.3g m",
