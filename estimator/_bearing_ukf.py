@@ -50,10 +50,14 @@ X_{n+i} = \bar x \pm L_i`. **Speed by ordering**: column :math:`L_i` of a lower-
 above row i, so only the sigma points of the first R columns move the cage phases (5 distinct ball
 geometries for R = 2) and only the first R + 5 columns move the loads; the points of the offset, gain,
 position and cage-speed columns share the loads and θ with the mean and reuse its solution (h is affine
-in b, g and Δz). 15 flexible inverse solves per sample instead of 2n + 1 = 51 (n = 25). The mean's solve is
-Newton warm-started from the previous sample; the others run chord steps with the mean's factored
-Jacobian (the minus point of a pair starts at u₊ − 2a, a the plus point's first step), falling back to
-Newton if a chord does not converge, each to the same tolerance.
+in b, g and Δz). 15 flexible inverse solves per sample instead of 2n + 1 = 51 (n = 25). The mean's solve
+starts from the previous sample's solution and runs chord steps with the previous sample's factored
+Jacobian (Newton at a block's start or if the chord does not converge), then builds and factors the
+Jacobian at its solution once. The sigma points run chord steps with that matrix: a load-only plus point
+starts at the mean's solution, whose residual is the mean's minus the load offset (no pass needed), and
+adds the higher-order part of its column's move at the previous sample after the first step; the minus
+point of a pair starts at u₊ − 2a (a the plus point's first step: first- and second-order errors cancel).
+A chord that does not converge falls back to Newton; every solve stops at the same tolerance.
 
 Update: standard UKF update over the gauges taking part (valid sample, not masked), NIS
 :math:`\nu^T S^{-1}\nu`. Gating (``gate``): ``per_gauge`` first drops each gauge whose normalised innovation
@@ -85,7 +89,8 @@ from flexbearing.model._kinematics import nominal_cage_ratio
 from flexbearing.model._measurement import StrainMeasurement
 
 from ._table import TomlTable
-from ._fast_h import FastStrainMeasurement, _geometry, _geometry_arrays, _inverse_solve
+from ._fast_h import (FastStrainMeasurement, _geometry, _geometry_arrays, _inverse_solve, _lu_factor,
+                      _solve_workspace)
 
 log = logging.getLogger("flexbearing.estimator")
 
@@ -401,7 +406,7 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     N = consts.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
     # scratch
-    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[2], K)
+    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[3], K)
     dr0 = np.zeros(N)
     dz0 = np.zeros(N)
     c = np.zeros(n_sh)
@@ -414,6 +419,12 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     rhs = np.zeros(nu_)
     step = np.zeros(nu_)
     first_step = np.zeros(nu_)
+    res_mean = np.zeros(nu_)
+    ws = _solve_workspace(N, nu_)
+    have_J0 = False  # J0 holds a factored Jacobian of the mean's solve (from the previous sample)
+    bq = np.zeros((n, nu_))
+    have_bq = np.zeros(n, dtype=np.bool_)
+    res0 = np.zeros(nu_)
     scratch_first = np.zeros(nu_)
     u_plus = np.zeros(nu_)
     plus_ok = False
@@ -424,7 +435,7 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     n_sig = 2 * n + 1
     n_slot = 1 + 2 * n_nl
     i_p = lay[8]
-    n_out = scoef.shape[2] // 2 if rz else scoef.shape[2]  # G, or 2G with the axial derivative
+    n_out = scoef.shape[3] // 2 if rz else scoef.shape[3]  # G, or 2G with the axial derivative
     H0 = np.zeros((n_slot, n_out))
     FL = np.zeros((n_slot, 5))
     slot_of = np.zeros(n_sig, dtype=np.int64)
@@ -467,6 +478,8 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     n_unc = 0
     n_chord_fb = 0
     n_man = 0
+    n_it_mean = 0
+    n_it_sig = 0
     Kk = z.shape[0]
     for k in range(Kk):
         # ---------------- predict (closed form of the linear process model)
@@ -535,7 +548,7 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                         if not (cage_r[r] == cage_last[r]):
                             same = False
                     if not same:
-                        _geometry(cage_r, consts[0], row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn,
+                        _geometry(cage_r, consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn,
                                   Gi, four, phi_tmp)
                         for r in range(R):
                             cage_last[r] = cage_r[r]
@@ -545,10 +558,32 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                             dw[j] = cw[j]
                         for j in range(n_sh):
                             c[j] = cw[5 + j]
-                        it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, True, Phi, T, Cs, Sn, consts, J,
-                                                perm, rhs, step, dr0, dz0, Gi, eps, Fp, first_step)
+                        ok = False
+                        if have_J0:
+                            # chord steps with the previous sample's factored Jacobian (the loads and the ball
+                            # positions moved little), then the Jacobian at the solution, factored for the
+                            # sigma points (one pass without a step; it also gives the strains and residual)
+                            it, ok = _inverse_solve(dw, c, d, chord_max, tol, True, False, Phi, T, Cs, Sn, consts,
+                                                    J0, perm0, rhs, step, dr0, dz0, Gi, eps, Fp, first_step,
+                                                    None, None, ws)
+                            n_it_mean += it
+                            if ok:
+                                _inverse_solve(dw, c, d, 0, tol, False, False, Phi, T, Cs, Sn, consts, J, perm, rhs,
+                                               step, dr0, dz0, Gi, eps, Fp, first_step, None, None, ws)
+                                _lu_factor(J, perm, nu_)
+                            else:
+                                for j in range(5):
+                                    dw[j] = cw[j]
+                                for j in range(n_sh):
+                                    c[j] = cw[5 + j]
                         if not ok:
-                            n_unc += 1
+                            it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, True, Phi, T, Cs, Sn, consts, J,
+                                                    perm, rhs, step, dr0, dz0, Gi, eps, Fp, first_step, None, None,
+                                                    ws)
+                            n_it_mean += it
+                            if not ok:
+                                n_unc += 1
+                        have_J0 = ok
                         for j in range(5):
                             d_mean[j] = dw[j]
                             cw[j] = dw[j]
@@ -556,6 +591,7 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                             c_mean[j] = c[j]
                             cw[5 + j] = c[j]
                         for j in range(nu_):
+                            res_mean[j] = rhs[j]  # the residual at the mean's solution (its last pass)
                             perm0[j] = perm[j]
                             for l in range(nu_):
                                 J0[j, l] = J[j, l]
@@ -567,13 +603,25 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                                 dw[j] = u_plus[j] - 2.0 * first_step[j]
                             for j in range(n_sh):
                                 c[j] = u_plus[5 + j] - 2.0 * first_step[5 + j]
+                            start_known = False
                         else:
                             for j in range(5):
                                 dw[j] = d_mean[j]
                             for j in range(n_sh):
                                 c[j] = c_mean[j]
+                            # a load-only point starts at the mean's solution with the mean's geometry: its
+                            # residual there is the mean's minus the load offset, no pass needed
+                            start_known = pass_ == 0
+                            for j in range(nu_):
+                                res0[j] = res_mean[j]
+                            for j in range(5):
+                                res0[j] -= sg * L[i_d + j, i]
+                        # a + point starts with the previous sample's higher-order part of its move
                         it, ok = _inverse_solve(dw, c, d, chord_max, tol, True, False, Phi, T, Cs, Sn, consts, J0,
-                                                perm0, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first)
+                                                perm0, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first,
+                                                res0 if start_known else None,
+                                                bq[i] if sgn_i == 0 and have_bq[i] else None, ws)
+                        n_it_sig += it
                         if sgn_i == 0:
                             plus_ok = ok
                             for j in range(5):
@@ -582,6 +630,14 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                                 u_plus[5 + j] = c[j]
                             for j in range(nu_):
                                 first_step[j] = scratch_first[j]
+                            # the higher-order part of the + point's move (solution − mean − first step): the
+                            # next sample's + point of this column starts with it
+                            have_bq[i] = ok
+                            if ok:
+                                for j in range(5):
+                                    bq[i, j] = dw[j] - d_mean[j] - first_step[j]
+                                for j in range(n_sh):
+                                    bq[i, 5 + j] = c[j] - c_mean[j] - first_step[5 + j]
                         if not ok:
                             n_chord_fb += 1
                             for j in range(5):
@@ -589,7 +645,9 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                             for j in range(n_sh):
                                 c[j] = c_mean[j]
                             it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, False, Phi, T, Cs, Sn, consts,
-                                                    J, perm, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first)
+                                                    J, perm, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first,
+                                                    None, None, ws)
+                            n_it_sig += it
                             if not ok:
                                 n_unc += 1
                     for g in range(n_out):
@@ -818,6 +876,8 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     counters[1] += n_unc
     counters[2] += n_chord_fb
     counters[3] += n_man
+    counters[4] += n_it_mean
+    counters[5] += n_it_sig
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -850,15 +910,15 @@ def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoe
     """One evaluation of the flexible inverse and the strains; ``cw`` (δ_D, c) updated in place."""
     N = consts.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
-    G = scoef.shape[2] // 2 if rz else scoef.shape[2]  # outputs: G strains (and G axial derivatives)
-    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[2], K)
+    G = scoef.shape[3] // 2 if rz else scoef.shape[3]  # outputs: G strains (and G axial derivatives)
+    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[3], K)
     dr0 = np.zeros(N)
     dz0 = np.zeros(N)
     nu_ = 5 + n_sh
     J = np.zeros((nu_, nu_))
     perm = np.zeros(nu_, dtype=np.int64)
     rhs = np.zeros(nu_)
-    _geometry(cage_r, consts[0], row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
+    _geometry(cage_r, consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
     d = cw[:5].copy()
     c = cw[5:].copy()
     eps = np.zeros(G)
@@ -916,7 +976,9 @@ class BearingUKF:
                               lay.ratio.start, lay.n_nonlinear, int(config.gauge_errors == "consider"),
                               lay.i_position, int(config.position_mode == "consider")],
                              dtype=np.int64)
-        self.counters = np.zeros(4, dtype=np.int64)
+        #: Run counters: square-root fallbacks, unconverged solves, chord fallbacks to Newton, maneuver
+        #: samples, solver steps of the mean's and of the sigma points' flexible solves.
+        self.counters = np.zeros(6, dtype=np.int64)
         #: Consecutive per-gauge rejections so far, per gauge (carried across blocks).
         self.rej_run = np.zeros(self.n_gauges, dtype=np.int64)
 
@@ -992,7 +1054,7 @@ class BearingUKF:
         o_used = np.zeros((Kk, G), dtype=np.bool_)
         o_rej = np.zeros((Kk, G), dtype=np.bool_)
         o_inn = np.empty((Kk, G))
-        cnt = np.zeros(4, dtype=np.int64)
+        cnt = np.zeros(6, dtype=np.int64)
         gm = GATE_MODES.index(cfg.gate if gate is None else gate)
         _ukf_block(x, P, cw, self.rej_run, cfg.reject_run_max, z, valid, speed, dt, self.q, self.rdiag, self.rho,
                    self.period, self._lay,

@@ -163,14 +163,14 @@ class CasadiBearingModel:
             raise ValueError(f"cage: expected (n, {f.n_rows}), got {cage.shape}")
         consts, row, coef, M, m0, K, scoef, use_tab, tab, _ = f.model_arrays
         N, n_sh, n_g = self.N, self.n_sh, self.n_g
-        n_col = scoef.shape[2]
+        n_col = scoef.shape[3]
         Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, n_col, K)
         out = np.empty((cage.shape[0], self.n_geom))
         # radial and axial influence columns (with the axial-derivative blocks: [G_r, ∂G_r, G_z, ∂G_z])
         zr = slice(0, n_g)
         zz = slice(2 * n_g, 3 * n_g) if n_col == 4 * n_g else slice(n_g, 2 * n_g)
         for k in range(cage.shape[0]):
-            _geometry(np.ascontiguousarray(cage[k]), consts[0], row, M, m0, K, coef, use_tab, tab, scoef,
+            _geometry(np.ascontiguousarray(cage[k]), consts, row, M, m0, K, coef, use_tab, tab, scoef,
                       Phi, T, Cs, Sn, Gi, four, phi_tmp)
             out[k] = np.concatenate([Cs, Sn, Phi.ravel(order="F"), T.ravel(order="F"),
                                      Gi[:, zr].ravel(order="F"), Gi[:, zz].ravel(order="F")])

@@ -30,8 +30,13 @@ import numpy as np
 from flexbearing.model._measurement import StrainMeasurement
 from flexbearing.model._ring import SHARED_RADIAL
 
+#: LLVM fast-math flags of the kernels: reassociation (SIMD reductions), fused multiply-add, reciprocal
+#: multiplication, signed zeros ignored. Not "nnan"/"ninf": NaN and infinity keep their meaning (a NaN strain
+#: or a non-finite step must stay detectable).
+_FAST = {"reassoc", "contract", "arcp", "nsz"}
 
-@nb.njit(cache=True, fastmath=False)
+
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _angle_terms(c1, s1, M, m0, K, az_phi, az_four):
     """φ(ψ) = [1]? ++ sin mψ ++ cos mψ into ``az_phi``; [cos kψ, sin kψ]_{k=1..K} into ``az_four``."""
     off = 1 if m0 else 0
@@ -52,21 +57,32 @@ def _angle_terms(c1, s1, M, m0, K, az_phi, az_four):
         ck = cn
 
 
-@nb.njit(cache=True, fastmath=False)
-def _geometry(cage_r, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp):
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
+def _geometry(cage_r, consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp):
     """Cage-angle-only quantities for every ball: cos/sin ψ, φ(ψ), Θ(ψ) and the strain influence.
 
-    ``cage_r`` (n_rows,): the cage angle of each row [rad]; ball n sits at ψ_n = ψ0_n + cage_r[row_n].
+    ``cage_r`` (n_rows,): the cage angle of each row [rad]; ball n sits at ψ_n = ψ0_n + cage_r[row_n]
+    (ψ0_n = ``consts[0]``; cos ψ, sin ψ by angle addition from cos ψ0_n, sin ψ0_n = ``consts[9]``,
+    ``consts[10]``).
     """
+    az0 = consts[0]
+    c0 = consts[9]
+    s0 = consts[10]
     N = az0.shape[0]
     n_sh = Phi.shape[1]
     n_s = scoef.shape[1]
-    n_g = scoef.shape[2]
+    n_g = scoef.shape[3]
+    R = cage_r.shape[0]
+    cr = np.empty(R)
+    sr = np.empty(R)
+    for r in range(R):
+        cr[r] = math.cos(cage_r[r])
+        sr[r] = math.sin(cage_r[r])
     for n in range(N):
         r = row[n]
         psi = az0[n] + cage_r[r]
-        c1 = math.cos(psi)
-        s1 = math.sin(psi)
+        c1 = c0[n] * cr[r] - s0[n] * sr[r]
+        s1 = s0[n] * cr[r] + c0[n] * sr[r]
         Cs[n] = c1
         Sn[n] = s1
         _angle_terms(c1, s1, M, m0, 0 if use_tab else K, phi_tmp, four)  # no Fourier terms with the table
@@ -76,7 +92,7 @@ def _geometry(cage_r, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs,
             if use_tab:
                 j, t = _cell(psi, tab.shape[1])
                 for i in range(n_sh):
-                    T[n, i] = tab[r, j, i, 0] + t * (tab[r, j, i, 1] + t * (tab[r, j, i, 2] + t * tab[r, j, i, 3]))
+                    T[n, i] = tab[r, j, 0, i] + t * (tab[r, j, 1, i] + t * (tab[r, j, 2, i] + t * tab[r, j, 3, i]))
             else:
                 for i in range(n_sh):
                     acc = 0.5 * coef[r, i, 0]
@@ -86,7 +102,7 @@ def _geometry(cage_r, az0, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs,
         # strain influence (StrainModel.influence)
         j, t = _cell(psi, n_s)
         for g in range(n_g):
-            Gi[n, g] = scoef[r, j, g, 0] + t * (scoef[r, j, g, 1] + t * (scoef[r, j, g, 2] + t * scoef[r, j, g, 3]))
+            Gi[n, g] = scoef[r, j, 0, g] + t * (scoef[r, j, 1, g] + t * (scoef[r, j, 2, g] + t * scoef[r, j, 3, g]))
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -97,7 +113,7 @@ def _geometry_arrays(N, n_sh, n_col, K):
             np.zeros(2 * K + 1), np.zeros(n_sh + 1))
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _cell(psi, n):
     """Interval j and local coordinate t of azimuth ``psi`` on a uniform periodic grid of n cells."""
     u = (psi / (2.0 * math.pi / n)) % n
@@ -107,7 +123,7 @@ def _cell(psi, n):
     return j, u - j
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _lu_factor(A, perm, n):
     """In-place LU with partial pivoting (rows swapped; ``perm`` records the pivot row per step)."""
     for k in range(n):
@@ -133,7 +149,7 @@ def _lu_factor(A, perm, n):
                     A[i, j] -= f * A[k, j]
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _lu_solve(A, perm, b, n):
     for k in range(n):
         p = perm[k]
@@ -151,7 +167,7 @@ def _lu_solve(A, perm, b, n):
         b[k] = acc / A[k, k]
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _displacement_terms(d, Cs, Sn, consts, dr0, dz0):
     """Groove-centre distance of every ball at the rigid outer race (eqs. 1–4, with J_n δ_D):
     ``dr0`` = R_i − R_o + J_r,n·δ_D, ``dz0`` = Z_i − Z_o + J_z,n·δ_D, for ``d`` (5,) = δ_D."""
@@ -244,9 +260,40 @@ def _flex_iterate(c, max_iter, tol, chord, Phi, T, dr0, dz0, consts, J, perm, rh
     return it, dsum <= tol
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
+def _take_step(d, c, rhs, step, first, extra, is_first):
+    """u ← u − rhs (u = (δ_D, c)), ``step`` = rhs; on the first step also ``first`` = −rhs and, if given,
+    u ← u + ``extra`` (the step recorded then is the whole move, −(rhs − extra))."""
+    n_sh = c.shape[0]
+    nu = 5 + n_sh
+    for i in range(5):
+        d[i] -= rhs[i]
+    for i in range(n_sh):
+        c[i] -= rhs[5 + i]
+    for i in range(nu):
+        step[i] = rhs[i]
+    if is_first:
+        for i in range(nu):
+            first[i] = -rhs[i]
+        if extra is not None:
+            for i in range(5):
+                d[i] += extra[i]
+            for i in range(n_sh):
+                c[i] += extra[5 + i]
+            for i in range(nu):
+                step[i] -= extra[i]
+
+
+@nb.njit(cache=True)
+def _solve_workspace(N, nu):
+    """Scratch of :func:`_inverse_solve` for N balls and nu unknowns: the stacked Jacobian factors
+    L (nu, 2N), R (2N, nu) and the per-ball contact forces (3 × (N,))."""
+    return (np.zeros((nu, 2 * N)), np.zeros((2 * N, nu)), np.zeros(N), np.zeros(N), np.zeros(N))
+
+
+@nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, consts, Jm, perm, rhs, step,
-                   dr0, dz0, Gi, eps, Fout, first):
+                   dr0, dz0, Gi, eps, Fout, first, res0=None, extra=None, ws=None):
     """Solve the coupled flexible inverse for (δ_D, c) in place: loads F(δ_D, c) = ``Ft`` (eq. 12) and
     G(δ_D, c) = c − Σ_n Θ_n q_n = 0 (eqs. 13–19), the ball positions given (Cs, Sn, Φ, Θ); the gauge
     strains ``eps`` and loads ``Fout`` of the final point come out of the same pass (see _point_outputs).
@@ -258,7 +305,12 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
     ∂G/∂c = I + Σ Θ (wᵀ K2 e_r) φᵀ. Converged when the last step moves the contacts by Σ_n |Q'_n Δs_n| ≤
     ``tol`` [N] (measured in the pass at the new point, which also gives the outputs); at most ``max_iter``
     steps. ``factor_last`` (Newton): also factor the Jacobian built at the converged point (for chords).
-    ``first`` (nu,) receives the change of u made by the first step. Returns (steps, converged).
+    ``first`` (nu,) receives the change of u made by the first step. ``res0`` (nu,), if given, is the
+    residual (F − Ft, G) at the starting point, already known (a load-only sigma point starting at the mean's
+    solution: the mean's final residual minus its load offset): the first pass is skipped. The strains and
+    loads are accumulated only in the last pass (from the contact forces stored per ball). ``extra`` (nu,),
+    if given, is added to u after the first step (a predicted higher-order part of the solution's move).
+    ``ws``: scratch from :func:`_solve_workspace` (allocated here if None). Returns (steps, converged).
     """
     Ri, zi, A, Kn, wr, wz = consts[1], consts[2], consts[5], consts[6], consts[7], consts[8]
     N = A.shape[0]
@@ -269,17 +321,25 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
     it = 0
     conv = False
     have_step = False
-    nb = 2 * N if not chord else 1  # the stacked Jacobian factors (Newton only)
-    Lm = np.zeros((nu, nb))
-    Rm = np.zeros((nb, nu))
+    if ws is None:
+        ws = _solve_workspace(N, nu)
+    # the stacked Jacobian factors (Newton only); contact force per ball, radial and axial [N], and its
+    # magnitude Q_n, of this pass
+    Lm, Rm, fr_n, fz_n, q_all = ws
     for pss in range(max_iter + 1):
+        if pss == 0 and res0 is not None:
+            for i in range(nu):
+                rhs[i] = res0[i]
+            _lu_solve(Jm, perm, rhs, nu)
+            _take_step(d, c, rhs, step, first, extra, True)
+            have_step = True
+            it += 1
+            continue
         _displacement_terms(d, Cs, Sn, consts, dr0, dz0)
         for i in range(5):
             rhs[i] = -Ft[i]
         for i in range(n_sh):
             rhs[5 + i] = c[i]
-        for g in range(n_g):
-            eps[g] = 0.0
         dsum = 0.0
         for n in range(N):
             ur = 0.0
@@ -287,9 +347,12 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
                 ur += Phi[n, i] * c[i]
             d_r = dr0[n] - ur
             d_z = dz0[n]
-            sd = math.hypot(d_r, d_z)
+            sd = math.sqrt(d_r * d_r + d_z * d_z)
             dn = sd - A[n]
             if dn <= 0.0:
+                fr_n[n] = 0.0
+                fz_n[n] = 0.0
+                q_all[n] = 0.0
                 if not chord:  # an unloaded ball adds nothing to the Jacobian
                     for i in range(nu):
                         Lm[i, 2 * n] = 0.0
@@ -323,13 +386,9 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
             qq = wr[n] * fr + wz[n] * fz
             for i in range(n_sh):
                 rhs[5 + i] -= T[n, i] * qq
-            # outputs at this point
-            if rz:
-                for g in range(n_g):
-                    eps[g] += Gi[n, g] * fr + Gi[n, n_g + g] * fz
-            else:
-                for g in range(n_g):
-                    eps[g] += Gi[n, g] * q_n
+            fr_n[n] = fr
+            fz_n[n] = fz
+            q_all[n] = q_n
             if have_step:  # contact motion of the last step
                 ddr = j0 * step[0] + j1 * step[1] + j3 * step[3] + j4 * step[4]
                 for i in range(n_sh):
@@ -378,23 +437,27 @@ def _inverse_solve(d, c, Ft, max_iter, tol, chord, factor_last, Phi, T, Cs, Sn, 
             Jm[:, :] = np.dot(Lm, Rm)
             for i in range(n_sh):
                 Jm[5 + i, 5 + i] += 1.0
-        if have_step and dsum <= tol:
-            conv = True
-            break
-        if pss == max_iter:
+        conv = have_step and dsum <= tol
+        if conv or pss == max_iter:  # the last pass: the strains of this point
+            for g in range(n_g):
+                eps[g] = 0.0
+            for n in range(N):
+                if q_all[n] == 0.0:
+                    continue
+                if rz:
+                    fr = fr_n[n]
+                    fz = fz_n[n]
+                    for g in range(n_g):
+                        eps[g] += Gi[n, g] * fr + Gi[n, n_g + g] * fz
+                else:
+                    q_n = q_all[n]
+                    for g in range(n_g):
+                        eps[g] += Gi[n, g] * q_n
             break
         if not chord:
             _lu_factor(Jm, perm, nu)
         _lu_solve(Jm, perm, rhs, nu)
-        for i in range(5):
-            d[i] -= rhs[i]
-        for i in range(n_sh):
-            c[i] -= rhs[5 + i]
-        for i in range(nu):
-            step[i] = rhs[i]
-        if not have_step:
-            for i in range(nu):
-                first[i] = -rhs[i]
+        _take_step(d, c, rhs, step, first, extra, not have_step)
         have_step = True
         it += 1
     if conv and factor_last and not chord:
@@ -458,7 +521,7 @@ def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef
     N = consts.shape[1]
     n_rows = cage.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
-    n_col = scoef.shape[2]
+    n_col = scoef.shape[3]
     n_g = n_col // 2 if rz else n_col
     eps = np.zeros((n_sig, n_g))
     loads = np.zeros((n_sig, 5))
@@ -480,7 +543,7 @@ def _h_kernel(delta, cage, c0, max_iter, tol, consts, row, coef, M, m0, K, scoef
             if not (cage[s, r] == last[r]):
                 same = False
         if not same:
-            _geometry(cage[s], consts[0], row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four,
+            _geometry(cage[s], consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four,
                       phi_tmp)
             for r in range(n_rows):
                 last[r] = cage[s, r]
@@ -531,7 +594,8 @@ class FastStrainMeasurement:
         self._row = np.ascontiguousarray(np.asarray(balls.row, np.int64))
         w = np.asarray(ring.drive, float)[self._row]
         self._consts = np.ascontiguousarray(np.stack([self._az0, self._Ri, self._zi, self._Ro, self._zo, self._A,
-                                                      self._Kn, w[:, 0], w[:, 1]]))
+                                                      self._Kn, w[:, 0], w[:, 1], np.cos(self._az0),
+                                                      np.sin(self._az0)]))
         n_rows = len(ring.rows)
         n_sh = ring.n_shapes
         self._coef = f(ring.coef[:, 0] if n_sh else np.zeros((n_rows, 0, 2 * ring.K + 1)))
@@ -547,19 +611,21 @@ class FastStrainMeasurement:
                 D = np.asarray(sm.G_rz_dz, float)
                 r_blk.append(D[:, :, 0, :])
                 z_blk.append(D[:, :, 1, :])
-            self._scoef = np.ascontiguousarray(np.concatenate(
-                [_catmull_rom_coef(a) for a in r_blk + z_blk], axis=2))
+            scoef = np.concatenate([_catmull_rom_coef(a) for a in r_blk + z_blk], axis=2)
         else:
-            self._scoef = f(sm._coef)
+            scoef = np.asarray(sm._coef, float)
+        # cubic coefficients (rows, cells, 4, columns): each coefficient contiguous over the columns, so
+        # that the compiled interpolation runs over columns in SIMD
+        self._scoef = np.ascontiguousarray(np.moveaxis(scoef, -1, 2))
         self.theta = theta
         self._use_tab = theta == "table"
         self._zero_c0 = np.zeros((1, self.n_coords))
         if theta == "table" and n_sh:
             grid = 2 * np.pi * np.arange(n_table) / n_table
             vals = ring.theta(np.arange(n_rows)[:, None], grid[None, :])[:, :, 0]  # (n_rows, NT, n_sh)
-            self._tab = _catmull_rom_coef(vals, axis=1)
+            self._tab = np.ascontiguousarray(np.moveaxis(_catmull_rom_coef(vals, axis=1), -1, 2))
         else:
-            self._tab = np.zeros((n_rows, 1, max(n_sh, 1), 4))
+            self._tab = np.zeros((n_rows, 1, 4, max(n_sh, 1)))
 
     def h(self, delta, cage, c0=None, n_iter: int | None = None, tol: float = 1e-9, max_iter: int = 50,
           shared_jacobian: bool = False):
@@ -629,8 +695,8 @@ class FastStrainMeasurement:
         u = (psi / (2 * np.pi / nt)) % nt
         j = np.minimum(np.floor(u).astype(int), nt - 1)
         t = (u - j)[None, :, None]
-        c = self._tab[:, j]
-        approx = c[..., 0] + t * (c[..., 1] + t * (c[..., 2] + t * c[..., 3]))
+        c = self._tab[:, j]  # (rows, n_check, 4, n_sh)
+        approx = c[:, :, 0] + t * (c[:, :, 1] + t * (c[:, :, 2] + t * c[:, :, 3]))
         return float(np.abs(approx - exact).max() / np.abs(exact).max())
 
 

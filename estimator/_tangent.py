@@ -87,7 +87,7 @@ def _tangent_kernel(F, cage, U, tol, max_iter, consts, row, coef, M, m0, K, scoe
     N = consts.shape[1]
     n_sh = 2 * M + (1 if m0 else 0)
     nu = 5 + n_sh
-    n_col = scoef.shape[2]
+    n_col = scoef.shape[3]
     n_e = n_col // 2
     Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, n_col, K)
     dr0 = np.zeros(N)
@@ -107,7 +107,7 @@ def _tangent_kernel(F, cage, U, tol, max_iter, consts, row, coef, M, m0, K, scoe
     ok = np.zeros(n, dtype=np.bool_)
     col = np.zeros(nu)
     for k in range(n):
-        _geometry(cage[k], consts[0], row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
+        _geometry(cage[k], consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
         d = U[k, :5].copy()
         c = U[k, 5:].copy()
         it, conv = _inverse_solve(d, c, F[k], max_iter, tol, False, True, Phi, T, Cs, Sn, consts, Jm, perm, rhs,

@@ -69,17 +69,20 @@ def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
     n_fast = min(n_fast, z.shape[0])
     best = math.inf
     for _ in range(3):
+        ukf.counters[:] = 0
         t0 = time.perf_counter()
         ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:n_fast], v[:n_fast], w[:n_fast], dt[:n_fast])
         best = min(best, time.perf_counter() - t0)
     us_fast = best / n_fast * 1e6
+    steps = {"mean": float(ukf.counters[4] / n_fast), "sigma_points": float(ukf.counters[5] / n_fast)}
     run_filterpy_reference(ukf, x0, P0, cw0, z[:2], v[:2], w[:2], dt[:2])  # JIT warm-up of the point model
     t0 = time.perf_counter()
     run_filterpy_reference(ukf, x0, P0, cw0, z[:n_fp], v[:n_fp], w[:n_fp], dt[:n_fp])
     us_fp = (time.perf_counter() - t0) / n_fp * 1e6
     n = ukf.layout.n
     return {"log": str(log_path), "shapes": shapes, "theta": theta, "n_states": n, "n_sigma": 2 * n + 1,
-            "flexible_solves_per_sample": 1 + 2 * ukf.layout.n_nonlinear, "threads": 1,
+            "flexible_solves_per_sample": 1 + 2 * ukf.layout.n_nonlinear, "solver_steps_per_sample": steps,
+            "threads": 1,
             "sample_rate_hz": fs, "ukf_us_per_sample": us_fast, "filterpy_us_per_sample": us_fp,
             "speedup": us_fp / us_fast, "realtime_factor": 1e6 / fs / us_fast,
             "filterpy_realtime_factor": 1e6 / fs / us_fp, "samples_timed": {"ukf": n_fast, "filterpy": n_fp},
@@ -158,6 +161,8 @@ def run(args) -> int:
         return 0
     print(f"bearing UKF, M = {res['shapes']}, {res['n_states']} states, {res['n_sigma']} sigma points, "
           f"{res['flexible_solves_per_sample']} flexible solves per sample, 1 thread")
+    st = res["solver_steps_per_sample"]
+    print(f"solver steps per sample: {st['mean']:.1f} for the mean, {st['sigma_points']:.1f} for the sigma points")
     print(f"{'path':<28}{'us/sample':>12}{'x real time':>14}")
     print(f"{'fast (compiled whole step)':<28}{res['ukf_us_per_sample']:12.1f}{res['realtime_factor']:14.2f}")
     print(f"{'filterpy reference':<28}{res['filterpy_us_per_sample']:12.1f}{res['filterpy_realtime_factor']:14.2f}")
