@@ -35,9 +35,7 @@ def main():
     d = Path(a.dir)
     d.mkdir(exist_ok=True)
 
-    from flexbearing.estimator._calibration import GaugeCalibration
-    from flexbearing.replay._calibrate import write_calibration
-    from flexbearing.replay._log import open_log
+    from flexbearing.replay._calibrate import oracle_calibration, write_calibration
     from flexbearing.replay._simulate import DeviationSpec, SensorSpec, SimSettings, simulate
     from flexbearing.replay._truth import default_truth_models
 
@@ -62,13 +60,7 @@ def main():
         rows.append((name, _replay(log)))
     # the oracle: the true gains, places and preload of the all-deviations log as a calibration
     log = d / f"rig-case-1.s{a.seed}.all.mcap"
-    with open_log(log) as lg:
-        rec = lg.read_metadata()["flexbearing.truth"]
-        names = [g.name for g in lg.metadata.gauges]
-    dev, sen = json.loads(rec["deviations"]), json.loads(rec["sensor"])
-    n = len(names)
-    oracle = GaugeCalibration(tuple(names), sen["gain"], dev["gauge_dz_m"], dev["gauge_dpsi_rad"],
-                              dev["axial_interference_m"], sigma_dz=[10e-6] * n, shapes=6)
+    oracle = oracle_calibration(log)
     cal = d / f"oracle.s{a.seed}.toml"
     write_calibration(oracle, cal, {"source": "simulator truth record (oracle)"})
     rows.append(("all, true calibration (oracle)", _replay(log, "--calibration", str(cal))))

@@ -188,3 +188,22 @@ def calibration_from_table(table: dict, path) -> GaugeCalibration:
         return GaugeCalibration.from_dict(table, where=f"{path}: [calibration]")
     except (ValueError, TypeError) as e:
         raise ConfigError(str(e) if str(path) in str(e) else f"{path}: [calibration]: {e}") from None
+
+
+def oracle_calibration(path, shapes: int = 6, sigma_dz: float = 10e-6) -> GaugeCalibration:
+    """The true gauge gains, gauge places and preload deviation of a **simulated** log (its
+    ``flexbearing.truth`` metadata record) as a calibration: an oracle for studies (benchmarks/
+    deviation_study.py, model_error_study.py), what a perfect calibration would give. The estimator itself
+    never reads the truth record. ``sigma_dz`` [m]: the position σ written (the places are exact)."""
+    from ._log import open_log
+
+    with open_log(path) as lg:
+        meta = lg.read_metadata()
+        names = [g.name for g in lg.metadata.gauges]
+    if "flexbearing.truth" not in meta:
+        raise ValueError(f"{path}: no flexbearing.truth metadata record (not a simulated log, or truth stripped)")
+    rec = meta["flexbearing.truth"]
+    dev, sen = json.loads(rec["deviations"]), json.loads(rec["sensor"])
+    n = len(names)
+    return GaugeCalibration(tuple(names), sen["gain"], dev["gauge_dz_m"], dev["gauge_dpsi_rad"],
+                            dev["axial_interference_m"], sigma_dz=[sigma_dz] * n, shapes=shapes)
