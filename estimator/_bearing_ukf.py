@@ -172,6 +172,18 @@ class BearingUKFConfig(TomlTable):
     reject_run_max: int = 20
     #: Process-noise multiplier of the load block on a maneuver sample [-].
     maneuver_boost: float = 1.0e4
+    #: Ambiguity watch: when the mean NIS per degree of freedom of the last ``ambiguity_window`` updates exceeds
+    #: this (0: off), the filter's loads are checked against their sign-reversed hypotheses on that window
+    #: (:meth:`BearingUKF.resolve_ambiguity`); a consistent filter has about 1 (0.5–0.9 measured on the rig
+    #: cases), a filter stuck with a wrong-signed (Fz, My) or Mx after a large step 2.5–2.8.
+    ambiguity_nis: float = 2.0
+    #: Window of the ambiguity watch [updates] (20 ms at 2 kHz; the check uses the same samples).
+    ambiguity_window: int = 40
+    #: Move to a hypothesis whose refined window cost is below this fraction of the current loads' [-] (the
+    #: window may hold the end of the load step, which no constant load fits: 0.5 missed a wrong Mx at 0.56).
+    ambiguity_ratio: float = 0.75
+    #: After a check, the watch waits this many windows [-].
+    ambiguity_holdoff: int = 5
     #: Convergence tolerance of the flexible solve: Σ|ΔQ_n| of the last step [N] (0.1 N ≈ 0.015 µε).
     tol: float = 0.1
     #: Maximum Newton steps per flexible solve.
@@ -219,6 +231,10 @@ class BearingUKFConfig(TomlTable):
                      "noise_rms", "model_error_rms", "tol"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"ukf.{name} must be >= 0, got {getattr(self, name)}")
+        if not (self.ambiguity_nis >= 0 and self.ambiguity_window >= 4 and 0 < self.ambiguity_ratio <= 1
+                and self.ambiguity_holdoff >= 0):
+            raise ValueError("ukf.ambiguity_*: need ambiguity_nis >= 0, ambiguity_window >= 4, 0 < ambiguity_ratio"
+                             " <= 1, ambiguity_holdoff >= 0")
         if self.noise_rms == 0 and self.model_error_rms == 0:
             raise ValueError("ukf.noise_rms and ukf.model_error_rms cannot both be 0 (R would be singular)")
 
@@ -392,8 +408,14 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                thrm, man_frac,
                man_boost, tol,
                max_iter, chord_max, eig_floor, consts, row, coef, M, m0, K, scoef, use_tab, tab, rz,
-               o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn, counters):
-    """Run the UKF over K samples in place (x, P, cw updated). See the module docstring."""
+               o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn, counters,
+               amb_thr, amb_buf, amb_st):
+    """Run the UKF over K samples in place (x, P, cw updated). See the module docstring.
+
+    Ambiguity watch (``amb_thr`` > 0): the NIS per degree of freedom of the last W = len(``amb_buf``) updates
+    is kept in the ring buffer ``amb_buf`` with ``amb_st`` = [position, count, cooldown, triggered]; when its
+    mean exceeds ``amb_thr`` (and no cooldown is left) the block stops after that sample with
+    ``amb_st[3]`` = 1. Returns the number of samples processed."""
     R = lay[0]
     G = lay[1]
     i_d = lay[2]
@@ -481,6 +503,7 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     n_it_mean = 0
     n_it_sig = 0
     Kk = z.shape[0]
+    n_done = Kk
     for k in range(Kk):
         # ---------------- predict (closed form of the linear process model)
         for r in range(R):
@@ -872,12 +895,30 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
             for l in range(5):
                 o_PF[k, j, l] = P[i_d + j, i_d + l]
                 o_Pd[k, j, l] = PFF[j, l]
+        if amb_thr > 0.0:
+            W = amb_buf.shape[0]
+            if amb_st[2] > 0:
+                amb_st[2] -= 1
+            if o_dof[k] > 0 and math.isfinite(o_nis[k]):
+                amb_buf[amb_st[0]] = o_nis[k] / o_dof[k]
+                amb_st[0] = (amb_st[0] + 1) % W
+                if amb_st[1] < W:
+                    amb_st[1] += 1
+            if amb_st[1] == W and amb_st[2] == 0:
+                acc = 0.0
+                for j in range(W):
+                    acc += amb_buf[j]
+                if acc > amb_thr * W:
+                    amb_st[3] = 1
+                    n_done = k + 1
+                    break
     counters[0] += n_fb
     counters[1] += n_unc
     counters[2] += n_chord_fb
     counters[3] += n_man
     counters[4] += n_it_mean
     counters[5] += n_it_sig
+    return n_done
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -930,6 +971,39 @@ def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoe
     return eps, d
 
 
+@nb.njit(cache=True, fastmath=False)
+def _window_model(cages, Fs, cw, tol, max_iter, consts, row, coef, M, m0, K, scoef, use_tab, tab, rz):
+    """Strains (and axial derivatives) (K, n_out) of K points (cage phases ``cages`` (K, R), loads ``Fs``
+    (K, 5)), solved one after the other, each warm-started from the previous solution (``cw`` updated)."""
+    N = consts.shape[1]
+    n_sh = 2 * M + (1 if m0 else 0)
+    n_out = scoef.shape[3] // 2 if rz else scoef.shape[3]
+    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[3], K)
+    dr0 = np.zeros(N)
+    dz0 = np.zeros(N)
+    nu_ = 5 + n_sh
+    J = np.zeros((nu_, nu_))
+    perm = np.zeros(nu_, dtype=np.int64)
+    rhs = np.zeros(nu_)
+    step = np.zeros(nu_)
+    first = np.zeros(nu_)
+    ws = _solve_workspace(N, nu_)
+    d = cw[:5].copy()
+    c = cw[5:].copy()
+    eps = np.zeros(n_out)
+    Fp = np.zeros(5)
+    out = np.empty((cages.shape[0], n_out))
+    for k in range(cages.shape[0]):
+        _geometry(cages[k], consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
+        _inverse_solve(d, c, Fs[k], max_iter, tol, False, False, Phi, T, Cs, Sn, consts, J, perm, rhs, step,
+                       dr0, dz0, Gi, eps, Fp, first, None, None, ws)
+        for g in range(n_out):
+            out[k, g] = eps[g]
+    cw[:5] = d
+    cw[5:] = c
+    return out
+
+
 class BearingUKF:
     """The bearing UKF over blocks of strain samples (module docstring: model and equations).
 
@@ -977,8 +1051,13 @@ class BearingUKF:
                               lay.i_position, int(config.position_mode == "consider")],
                              dtype=np.int64)
         #: Run counters: square-root fallbacks, unconverged solves, chord fallbacks to Newton, maneuver
-        #: samples, solver steps of the mean's and of the sigma points' flexible solves.
-        self.counters = np.zeros(6, dtype=np.int64)
+        #: samples, solver steps of the mean's and of the sigma points' flexible solves, ambiguity checks,
+        #: ambiguity switches.
+        self.counters = np.zeros(8, dtype=np.int64)
+        #: Ambiguity watch: NIS per dof of the last updates (ring buffer) and [position, count, holdoff left,
+        #: triggered] (carried across blocks).
+        self._amb_buf = np.zeros(config.ambiguity_window)
+        self._amb_st = np.zeros(4, dtype=np.int64)
         #: Consecutive per-gauge rejections so far, per gauge (carried across blocks).
         self.rej_run = np.zeros(self.n_gauges, dtype=np.int64)
 
@@ -1006,6 +1085,7 @@ class BearingUKF:
         """
         cfg, lay = self.config, self.layout
         self.rej_run[:] = 0
+        self._amb_st[:] = 0
         x = np.zeros(lay.n)
         x[lay.cage] = (np.asarray(cage, float) + 0.5 * self.period) % self.period - 0.5 * self.period
         if loads is not None:
@@ -1054,17 +1134,114 @@ class BearingUKF:
         o_used = np.zeros((Kk, G), dtype=np.bool_)
         o_rej = np.zeros((Kk, G), dtype=np.bool_)
         o_inn = np.empty((Kk, G))
-        cnt = np.zeros(6, dtype=np.int64)
+        cnt = np.zeros(8, dtype=np.int64)
         gm = GATE_MODES.index(cfg.gate if gate is None else gate)
-        _ukf_block(x, P, cw, self.rej_run, cfg.reject_run_max, z, valid, speed, dt, self.q, self.rdiag, self.rho,
-                   self.period, self._lay,
-                   self.weights, gm, self.thr1, self.thrm, cfg.maneuver_fraction, cfg.maneuver_boost, cfg.tol,
-                   cfg.max_iter, cfg.chord_max, cfg.eig_floor,
-                   *self.fast.model_arrays, o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used,
-                   o_rej, o_inn, cnt)
+        k0 = 0
+        while k0 < Kk:
+            self._amb_st[3] = 0
+            k1 = k0 + _ukf_block(
+                x, P, cw, self.rej_run, cfg.reject_run_max, z[k0:], valid[k0:], speed[k0:], dt[k0:], self.q,
+                self.rdiag, self.rho, self.period, self._lay, self.weights, gm, self.thr1, self.thrm,
+                cfg.maneuver_fraction, cfg.maneuver_boost, cfg.tol, cfg.max_iter, cfg.chord_max, cfg.eig_floor,
+                *self.fast.model_arrays, o_x[k0:], o_sig[k0:], o_D[k0:], o_Pd[k0:], o_F[k0:], o_PF[k0:],
+                o_nis[k0:], o_dof[k0:], o_ld[k0:], o_gated[k0:], o_used[k0:], o_rej[k0:], o_inn[k0:], cnt,
+                cfg.ambiguity_nis, self._amb_buf, self._amb_st)
+            if self._amb_st[3]:
+                a = max(k0, k1 - self._amb_buf.size)
+                cnt[6] += 1
+                if self.resolve_ambiguity(x, P, cw, z[a:k1], valid[a:k1], o_x[a:k1, self.layout.cage]):
+                    cnt[7] += 1
+                    log.info("load ambiguity: NIS per dof %.1f over the last %d updates; switched to loads %s",
+                             float(self._amb_buf.mean()), self._amb_buf.size, np.round(x[self.layout.loads], 1))
+                self._amb_st[1] = 0  # refill the window before the next check
+                self._amb_st[2] = cfg.ambiguity_holdoff * self._amb_buf.size
+            k0 = k1
         self.counters += cnt
         return BlockResult(o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
                            int(cnt[0]), int(cnt[1]), int(cnt[2]), int(cnt[3]))
+
+    def ambiguity_hypotheses(self, loads) -> np.ndarray:
+        """Load hypotheses of the ambiguity check (2⁵ − 1, 5) [N, N m]: ``loads`` with every non-empty subset
+        of its components sign-reversed (the strains of a wrong-signed pair such as (Fz, My) or of a
+        wrong-signed moment can fit nearly as well; the filter, once there, stays)."""
+        signs = np.array([[1.0 - 2.0 * ((m >> j) & 1) for j in range(5)] for m in range(1, 32)])
+        return np.asarray(loads, float)[None, :] * signs
+
+    def window_h(self, x, cw, loads, cage) -> np.ndarray:
+        """Gauge strains (K, G) of K samples at constant ``loads`` (5,) (or per sample (K, 5)) with the cage
+        phases ``cage`` (K, R), the gauge states as in ``x``; ``cw`` warm start (updated)."""
+        lay, G = self.layout, self.n_gauges
+        cage = np.ascontiguousarray(cage, dtype=float)
+        Fs = np.ascontiguousarray(np.broadcast_to(np.asarray(loads, float), (cage.shape[0], 5)))
+        out = _window_model(cage, Fs, cw, self.config.tol, self.config.max_iter, *self.fast.model_arrays)
+        eps = out[:, :G]
+        if lay.position:
+            eps = eps + x[lay.i_position:lay.i_position + G] * out[:, G:2 * G]
+        if lay.gain:
+            eps = eps * (1.0 + x[lay.i_gain:lay.i_gain + G])
+        if lay.bias:
+            eps = eps + x[lay.i_bias:lay.i_bias + G]
+        return eps
+
+    def resolve_ambiguity(self, x, P, cw, z, valid, cage, n_gn: int = 3, n_refine: int = 3) -> bool:
+        """Check the filter's loads against the sign-reversed hypotheses (:meth:`ambiguity_hypotheses`) on the
+        window ``z`` (K, G), ``valid`` (K, G), with the filter's cage phases ``cage`` (K, R): every hypothesis's
+        window cost at constant loads, then Gauss–Newton in the loads (``n_gn`` steps, finite differences) for
+        the current loads and the ``n_refine`` best hypotheses. If the best refined hypothesis costs less than
+        ``ambiguity_ratio`` times the refined current loads, the state moves there (in place): loads set, their
+        covariance reset to ``sigma0_loads`` and decorrelated, the warm start re-solved. Returns whether it moved.
+        """
+        cfg, lay = self.config, self.layout
+        valid = valid & np.isfinite(z)
+        z = np.where(valid, z, 0.0)
+        if z.shape[0] < 4 or not valid.any():
+            return False
+        F0 = x[lay.loads].copy()
+        hyps = self.ambiguity_hypotheses(F0)
+
+        def resid(F, w):
+            return np.where(valid, z - self.window_h(x, w, F, cage), 0.0) / self._r_sd
+
+        def cost(F, w):
+            r = resid(F, w)
+            return float(np.sum(r * r))
+
+        raw = np.array([cost(h, cw.copy()) for h in hyps])
+        scale = np.array([10.0, 10.0, 10.0, 1.0, 1.0])  # finite-difference steps [N, N m]
+
+        def refine(F):
+            w = cw.copy()
+            r0 = resid(F, w)
+            c0 = float(np.sum(r0 * r0))
+            for _ in range(n_gn):
+                Jm = np.stack([((resid(F + scale[j] * np.eye(5)[j], w.copy()) - r0) / scale[j]).ravel()
+                               for j in range(5)], axis=1)
+                Fn = F + np.linalg.lstsq(Jm, -r0.ravel(), rcond=None)[0]
+                rn = resid(Fn, w)
+                cn = float(np.sum(rn * rn))
+                if not cn < c0:
+                    break
+                F, r0, c0 = Fn, rn, cn
+            return F, c0
+
+        cur_F, cur_c = refine(F0)
+        best_F, best_c = cur_F, cur_c
+        for i in np.argsort(raw)[:n_refine]:
+            F, c = refine(hyps[i])
+            if c < best_c:
+                best_F, best_c = F, c
+        if not best_c < cfg.ambiguity_ratio * cur_c:
+            return False
+        i0 = lay.loads.start
+        x[lay.loads] = best_F
+        P[i0:i0 + 5, :] = 0.0
+        P[:, i0:i0 + 5] = 0.0
+        P[i0:i0 + 5, i0:i0 + 5] = np.diag(np.square(cfg.sigma0_loads))
+        y = np.array(x, dtype=float)
+        y[lay.cage] = cage[-1]
+        _, _, w = self.solve_point(y, cw)
+        cw[:] = w
+        return True
 
     def _window_residual(self, delta, theta0, adv, z, valid, bias=None):
         """Whitened residuals (H, K, G) of z − h(δ_h, θ0_h + adv_k) − b_h for H hypotheses (gains 0)."""

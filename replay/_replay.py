@@ -406,7 +406,8 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, estimator: str = "ukf
         "anis_per_dof": nis_sum / nis_dof if nis_dof else None,
         "gated_samples": n_gated, "acquisitions": n_acq, "masked_gauges": masked,
         "n_sqrt_fallback": int(ukf.counters[0]), "n_unconverged": int(ukf.counters[1]),
-        "maneuvers": int(ukf.counters[3]),
+        "maneuvers": int(ukf.counters[3]), "ambiguity_checks": int(ukf.counters[6]),
+        "ambiguity_switches": int(ukf.counters[7]),
         "config": config.ukf.to_dict(),
         "calibration": config.calibration_source or None,
     }

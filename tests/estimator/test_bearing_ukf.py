@@ -180,3 +180,87 @@ def test_load_step_is_a_maneuver_not_an_outlier(meas):
     assert r.n_maneuver > 0
     assert not r.gated[100:110].all()
     assert abs(r.loads[-1, 0] - xt[lay.loads.start]) < 300.0
+
+
+def test_ambiguity_hypotheses():
+    """31 hypotheses: every non-empty subset of the five loads sign-reversed, each once, none the identity."""
+    from flexbearing.estimator._bearing_ukf import BearingUKF as B
+
+    F = np.array([4000.0, 300.0, -3000.0, -1000.0, 1000.0])
+    h = B.ambiguity_hypotheses(None, F)
+    assert h.shape == (31, 5)
+    assert len({tuple(v) for v in h}) == 31
+    assert not np.any(np.all(h == F, axis=1))
+    assert np.all(np.abs(h) == np.abs(F))
+
+
+def _window(ukf, F_true, K=40, seed=3):
+    """K samples of strain of constant loads ``F_true`` (1 µε noise) and the cage phases they were made with."""
+    rng = np.random.default_rng(seed)
+    xt, _, cw = ukf.initial([0.02, -0.04], F_true)
+    z = np.empty((K, ukf.n_gauges))
+    cage = np.empty((K, 2))
+    for k in range(K):
+        xt = ukf.fx_point(xt, 5e-4, 104.7)
+        cage[k] = xt[ukf.layout.cage]
+        z[k] = ukf.hx_point(xt, cw) + rng.normal(0, 1e-6, ukf.n_gauges)
+    return z, np.ones(z.shape, bool), cage
+
+
+@pytest.mark.parametrize("F_true, flip", [
+    ([4000.0, 0.0, -3000.0, 0.0, 1000.0], [1, 1, -1, 1, -1]),  # (Fz, My) reversed, as seen on the calibration program
+    ([4000.0, 0.0, 0.0, -1000.0, 0.0], [1, 1, 1, -1, 1]),  # Mx reversed
+    ([3000.0, 500.0, -2000.0, -800.0, 600.0], [1, 1, 1, 1, -1]),  # My reversed
+])
+def test_ambiguity_check_leaves_a_wrong_sign_basin(meas, F_true, flip):
+    """Loads in a sign-reversed basin: the check moves them to the true loads, with their covariance reset to the
+    prior. Tolerance 300 N and 50 N m: over the 20 ms window at 1 µε noise Fz is weakly observed and the
+    Gauss–Newton refinement fits some of the noise (about 110 N and 220 N of Fz in the first two cases)."""
+    ukf = BearingUKF(meas, BearingUKFConfig(), theta="series")
+    F_true = np.array(F_true)
+    z, valid, cage = _window(ukf, F_true)
+    x, P, cw = ukf.initial([0.02, -0.04], F_true * flip)
+    P[ukf.layout.loads, ukf.layout.loads] *= 1e-4
+    assert ukf.resolve_ambiguity(x, P, cw, z, valid, cage)
+    err = np.abs(x[ukf.layout.loads] - F_true)
+    assert np.all(err < [300.0, 300.0, 300.0, 50.0, 50.0]), err
+    i0 = ukf.layout.loads.start
+    np.testing.assert_allclose(np.diag(P)[i0:i0 + 5], np.square(ukf.config.sigma0_loads))
+
+
+def test_ambiguity_check_keeps_the_right_basin(meas):
+    """On the true loads the check does not move the state."""
+    ukf = BearingUKF(meas, BearingUKFConfig(), theta="series")
+    F_true = np.array([3000.0, 500.0, -2000.0, -800.0, 600.0])
+    z, valid, cage = _window(ukf, F_true)
+    x, P, cw = ukf.initial([0.02, -0.04], F_true)
+    x_before, P_before = x.copy(), P.copy()
+    assert not ukf.resolve_ambiguity(x, P, cw, z, valid, cage)
+    assert np.array_equal(x, x_before) and np.array_equal(P, P_before)
+
+
+def test_ambiguity_watch_checks_on_persistent_nis(meas):
+    """A filter started with (Fz, My) reversed and a tight load covariance runs with NIS per dof well above 2;
+    the watch then checks (counted), and without it (``ambiguity_nis = 0``) nothing is checked. Both runs
+    return finite estimates."""
+    F_true = np.array([4000.0, 0.0, -3000.0, 0.0, 1000.0])
+    runs = {}
+    for thr in (0.0, 2.0):
+        ukf = BearingUKF(meas, BearingUKFConfig(ambiguity_nis=thr), theta="series")
+        z, valid, cage = _window(ukf, F_true, K=400)
+        x, P, cw = ukf.initial([0.02, -0.04], F_true * [1, 1, -1, 1, -1])
+        P[ukf.layout.loads, ukf.layout.loads] *= 1e-4
+        r = ukf.run_block(x, P, cw, z, valid, np.full(400, 104.7), np.full(400, 5e-4))
+        assert np.isfinite(r.loads).all()
+        runs[thr] = (r, ukf.counters.copy())
+    r_off, c_off = runs[0.0]
+    assert np.nanmean(r_off.nis[-40:] / r_off.nis_dof[-40:]) > 2.0
+    assert c_off[6] == 0
+    assert runs[2.0][1][6] >= 1
+
+
+def test_ambiguity_config_errors():
+    for kw in ({"ambiguity_nis": -1.0}, {"ambiguity_window": 2}, {"ambiguity_ratio": 0.0},
+               {"ambiguity_ratio": 1.5}, {"ambiguity_holdoff": -1}):
+        with pytest.raises(ValueError, match="ambiguity"):
+            BearingUKFConfig(**kw)
