@@ -949,26 +949,9 @@ def merwe_weights(n: int, alpha: float, beta: float, kappa: float) -> np.ndarray
 @nb.njit(cache=True, fastmath=False)
 def _point_model(cage_r, F, cw, tol, max_iter, consts, row, coef, M, m0, K, scoef, use_tab, tab, rz):
     """One evaluation of the flexible inverse and the strains; ``cw`` (δ_D, c) updated in place."""
-    N = consts.shape[1]
-    n_sh = 2 * M + (1 if m0 else 0)
-    G = scoef.shape[3] // 2 if rz else scoef.shape[3]  # outputs: G strains (and G axial derivatives)
-    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[3], K)
-    dr0 = np.zeros(N)
-    dz0 = np.zeros(N)
-    nu_ = 5 + n_sh
-    J = np.zeros((nu_, nu_))
-    perm = np.zeros(nu_, dtype=np.int64)
-    rhs = np.zeros(nu_)
-    _geometry(cage_r, consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four, phi_tmp)
-    d = cw[:5].copy()
-    c = cw[5:].copy()
-    eps = np.zeros(G)
-    Fp = np.zeros(5)
-    _inverse_solve(d, c, F, max_iter, tol, False, False, Phi, T, Cs, Sn, consts, J, perm, rhs, np.zeros(nu_),
-                   dr0, dz0, Gi, eps, Fp, np.zeros(nu_))
-    cw[:5] = d
-    cw[5:] = c
-    return eps, d
+    out = _window_model(cage_r.reshape(1, -1), F.reshape(1, -1), cw, tol, max_iter, consts, row, coef, M, m0, K,
+                        scoef, use_tab, tab, rz)
+    return out[0].copy(), cw[:5].copy()
 
 
 @nb.njit(cache=True, fastmath=False)
