@@ -46,6 +46,8 @@ def main():
             _run(["calibrate", str(clog), "--out", str(cal)])
     runs = [(s, s, ["--seed", str(a.seed)]) for s in SCEN]
     runs.append(("twin", "rig-case-1", ["--seed", "12", "--duration", "4", "--truth-model", "reduced"]))
+    twin_cfg = d / "twin.toml"  # the twin's truth is the estimator's own model: no model-error allowance
+    twin_cfg.write_text("[replay]\nmodel_error_loads = [0.0, 0.0, 0.0, 0.0, 0.0]\n")
     for name, scen, extra in runs:
         log = d / f"{name}.mcap"
         if not log.exists():
@@ -53,7 +55,8 @@ def main():
         print(f"\n### {name}\n")
         print("| M | " + " | ".join(f"{x} rmse (nrmse) / bias / cov2σ" for x in LOADS) + " | NIS/gauge | µs/sample |")
         print("|---|" + "---|" * (len(LOADS) + 2))
-        rows = [(str(M), f"{name}.M{M}.json", ["--shapes", str(M)]) for M in a.shapes]
+        rows = [(str(M), f"{name}.M{M}.json", ["--shapes", str(M)] + (["--config", str(twin_cfg)] if name == "twin"
+                                                                     else [])) for M in a.shapes]
         if cal is not None and name != "twin":
             rows.append(("6 cal", f"{name}.M6.cal.json", ["--shapes", "6", "--calibration", str(cal)]))
         for M, fname, opts in rows:

@@ -103,7 +103,8 @@ def run(args) -> int:
     if args.config is None and args.truth_model == "reduced":
         # the twin has no model error and no gauge-position errors: test the filter's own statistics
         # (with the position consider states the filter is conservative there: ANEES 3.3 measured)
-        cfg = replace(cfg, ukf=cfg.ukf.replace(model_error_rms=0.0, position_states=False))
+        cfg = replace(cfg, ukf=cfg.ukf.replace(model_error_rms=0.0, position_states=False),
+                      model_error_loads=(0.0,) * 5)
     with _progress.bar(args.runs, "consistency", unit="run") as b:
         res = study(args.scenario, args.runs, args.duration, args.truth_model, cfg, args.keep,
                     progress=lambda i, n: b.update(1))

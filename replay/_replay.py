@@ -44,6 +44,11 @@ log = logging.getLogger("flexbearing.replay")
 __all__ = ["ReplayConfig", "build_ukf", "replay", "load_replay_config"]
 
 
+#: Default ``[replay] model_error_loads`` [N, N m]: the reduced model's load error on the calibration
+#: program with the bearing's true calibration (``benchmarks/model_error_study.py``, seeds 21–23).
+MODEL_ERROR_LOADS = (232.0, 54.0, 186.0, 0.0, 5.0)
+
+
 @dataclass(frozen=True)
 class ReplayConfig:
     """The replay's TOML config: ``[ukf]`` (:class:`BearingUKFConfig`), ``[mhe]`` (:class:`BearingMHEConfig`)
@@ -63,6 +68,23 @@ class ReplayConfig:
     calibration: GaugeCalibration | None = None
     #: Where the calibration came from (file name), for the outputs' provenance.
     calibration_source: str = ""
+    #: 1σ of the reduced model's own error in Fx, Fy, Fz [N], Mx, My [N m]: a systematic error (the same at
+    #: the same load, it does not average out), added in quadrature to the reported load covariance of
+    #: either estimator (outputs, 2σ coverage, NEES), not used by the filters. Default: measured by
+    #: ``benchmarks/model_error_study.py`` (docs/estimation.md); 0 for a twin experiment, whose truth is
+    #: the estimator's own model.
+    model_error_loads: tuple[float, ...] = MODEL_ERROR_LOADS
+
+    def __post_init__(self):
+        v = tuple(float(a) for a in self.model_error_loads)
+        if len(v) != 5 or not all(math.isfinite(a) and a >= 0 for a in v):
+            raise ValueError(f"[replay] model_error_loads: expected 5 values >= 0 (Fx, Fy, Fz [N], Mx, My "
+                             f"[N m]), got {list(self.model_error_loads)}")
+        object.__setattr__(self, "model_error_loads", v)
+
+    def model_error_cov(self) -> np.ndarray:
+        """diag(model_error_loads²) (5, 5) [N², (N m)²]."""
+        return np.diag(np.square(self.model_error_loads))
 
 
 def load_replay_config(path: str | Path | None, shapes: int | None = None,
@@ -89,11 +111,21 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None,
     if shapes is not None:
         ukf = ukf.replace(shapes=int(shapes))
     rp = dict(d.get("replay", {}))
-    known = {"theta", "recover"}
+    known = {"theta", "recover", "model_error_loads"}
     if set(rp) - known:
         raise ConfigError(f"{path}: [replay]: unknown key(s) {sorted(set(rp) - known)}; known: {sorted(known)}")
     if rp.get("theta", "table") not in ("table", "series"):
         raise ConfigError(f"{path}: [replay] theta must be 'table' or 'series', got {rp['theta']!r}")
+    if "model_error_loads" in rp:
+        v = rp["model_error_loads"]
+        if not isinstance(v, list) or not all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in v):
+            raise ConfigError(f"{path}: [replay] model_error_loads must be a list of 5 numbers (Fx, Fy, Fz [N], "
+                              f"Mx, My [N m]), got {v!r}")
+        try:
+            ReplayConfig(model_error_loads=tuple(v))
+        except ValueError as e:
+            raise ConfigError(f"{path}: {e}") from None
+        rp["model_error_loads"] = tuple(float(a) for a in v)
     from ._calibrate import calibration_from_table, read_calibration
 
     cal, source = None, ""
@@ -269,6 +301,7 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, estimator: str = "ukf
     cfg = ukf.config
     lay = ukf.layout
     t_wall = time.perf_counter()
+    Pm = config.model_error_cov()
     with open_log(path, recover=config.recover) as lg:
         info = lg.info()
         meta = lg.metadata
@@ -341,7 +374,8 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, estimator: str = "ukf
                 t_filter += time.perf_counter() - tf
                 n = b.t.size
                 n_samples += n
-                sd = np.sqrt(np.maximum(np.einsum("kii->ki", r.P_loads), 0.0))
+                P_rep = r.P_loads + Pm  # the reported covariance: the filter's plus the model error
+                sd = np.sqrt(np.maximum(np.einsum("kii->ki", P_rep), 0.0))
                 invalid = ~b.valid | ~np.isfinite(b.strain)
                 invalid_count += invalid.sum(0)
                 rejected_count += r.rejected.sum(0)
@@ -366,7 +400,7 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, estimator: str = "ukf
                     tl = truth_l.at(b.t)
                     if keep.any():
                         acc.add(r.loads[keep], sd[keep], tl[keep])
-                        ne = acc.add_nees(r.loads[keep] - tl[keep], r.P_loads[keep])
+                        ne = acc.add_nees(r.loads[keep] - tl[keep], P_rep[keep])
                         if record_nees is not None:
                             record_nees.append((b.t[keep], ne))
                 if record_innovation is not None and burn_end is not None:
@@ -410,5 +444,6 @@ def replay(path, config: ReplayConfig = ReplayConfig(), *, estimator: str = "ukf
         "ambiguity_switches": int(ukf.counters[7]),
         "config": config.ukf.to_dict(),
         "calibration": config.calibration_source or None,
+        "model_error_loads": list(config.model_error_loads),
     }
     return out

@@ -11,6 +11,7 @@ failed sample flagged (``failed`` in the estimates) and the run goes on.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -37,6 +38,7 @@ def replay_mhe(path, config, *, ukf=None, callbacks=(), progress=None, t_end=Non
     gap_s = ukf.config.reacquire_gap_s
     state = {"t_prev": None, "burn_end": None, "t0": None, "mhe_s": 0.0, "restarts": 0}
     acc = _Acc()
+    Pm = config.model_error_cov()
     nis_sum = 0.0
     nis_dof = 0
     n_nis = 0
@@ -71,7 +73,8 @@ def replay_mhe(path, config, *, ukf=None, callbacks=(), progress=None, t_end=Non
             strain = np.asarray(ch.strain, float)
             mask = ~np.asarray(ch.invalid, bool) & np.isfinite(strain)
             r = bm.run(strain, mask, ch.cage, ch.delta, dt, bias=ch.bias, fallback=(ch.loads, ch.sigma_loads))
-            sd = np.sqrt(np.maximum(np.einsum("kii->ki", r.P_loads), 0.0))
+            P_rep = r.P_loads + Pm  # the reported covariance: the MHE's plus the model error
+            sd = np.sqrt(np.maximum(np.einsum("kii->ki", P_rep), 0.0))
             out = EstimateChunk(
                 t=t, loads=r.loads, sigma_loads=sd, delta=r.delta,
                 sigma_delta=np.sqrt(np.maximum(np.einsum("kii->ki", r.P_delta), 0.0)),
@@ -91,12 +94,15 @@ def replay_mhe(path, config, *, ukf=None, callbacks=(), progress=None, t_end=Non
                 tl = truth_l.at(t)
                 if keep.any():
                     acc.add(r.loads[keep], sd[keep], tl[keep])
-                    ne = acc.add_nees(r.loads[keep] - tl[keep], r.P_loads[keep])
+                    ne = acc.add_nees(r.loads[keep] - tl[keep], P_rep[keep])
                     if record_nees is not None:
                         record_nees.append((t[keep], ne))
 
         t_wall = time.perf_counter()
-        res = replay(path, config, estimator="ukf", ukf=ukf, callbacks=(sink,), progress=progress, t_end=t_end)
+        # the UKF alongside reports its own σ (the MHE's start and fallback); the model error is added once,
+        # to the MHE's
+        inner = dataclasses.replace(config, model_error_loads=(0.0,) * 5)
+        res = replay(path, inner, estimator="ukf", ukf=ukf, callbacks=(sink,), progress=progress, t_end=t_end)
         wall = time.perf_counter() - t_wall
     finally:
         lg.__exit__(None, None, None)

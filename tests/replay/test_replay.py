@@ -66,6 +66,41 @@ def test_estimates_files(replayed):
     assert np.allclose(a[:, 1:6], d["loads"], rtol=1e-15, atol=0)
 
 
+def test_model_error_allowance(replayed, tmp_path, capsys):
+    """The reported σ is the filter's and the model-error allowance in quadrature; the estimates do not
+    change; a zero allowance reports the filter's own σ."""
+    from flexbearing.replay._replay import MODEL_ERROR_LOADS
+
+    res, _, csv_path = replayed
+    assert res["model_error_loads"] == list(MODEL_ERROR_LOADS)
+    cfg = tmp_path / "zero.toml"
+    cfg.write_text("[replay]\nmodel_error_loads = [0, 0, 0, 0, 0]\n")
+    zero = tmp_path / "zero.csv"
+    capsys.readouterr()
+    assert main(["replay", str(REC / "rig-case-1.mcap"), "--config", str(cfg), "--csv", str(zero), "--json"]) == 0
+    r0 = json.loads(capsys.readouterr().out)
+    assert r0["model_error_loads"] == [0.0] * 5
+    a = np.genfromtxt(csv_path, delimiter=",", skip_header=1, usecols=range(11))
+    b = np.genfromtxt(zero, delimiter=",", skip_header=1, usecols=range(11))
+    assert np.array_equal(a[:, :6], b[:, :6])
+    assert np.allclose(a[:, 6:11] ** 2, b[:, 6:11] ** 2 + np.square(MODEL_ERROR_LOADS), rtol=1e-9, atol=1e-9)
+    for k in ("Fx", "Fy", "Fz", "Mx", "My"):  # a larger σ covers at least as many samples
+        assert res["accuracy"][k]["coverage_2sigma"] >= r0["accuracy"][k]["coverage_2sigma"]
+        assert res["accuracy"][k]["rmse"] == r0["accuracy"][k]["rmse"]
+
+
+@pytest.mark.parametrize("value, msg", [("[1, 2, 3, 4]", "expected 5 values"), ("[1, 2, 3, 4, -1]", ">= 0"),
+                                        ('"big"', "list of 5 numbers"), ("[1, 2, 3, 4, true]", "list of 5")])
+def test_model_error_allowance_errors(tmp_path, value, msg):
+    from flexbearing.replay._config import ConfigError
+    from flexbearing.replay._replay import load_replay_config
+
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(f"[replay]\nmodel_error_loads = {value}\n")
+    with pytest.raises(ConfigError, match=rf"bad.toml: \[replay\] model_error_loads.*{msg}"):
+        load_replay_config(cfg)
+
+
 def test_truth_is_never_read(replayed, tmp_path):
     """A copy of the log without the truth topics gives the same estimates, and the accuracy recomputed from
     --csv against `log export` equals the replay's own report."""
