@@ -182,8 +182,12 @@ class BearingUKFConfig(TomlTable):
     #: Move to a hypothesis whose refined window cost is below this fraction of the current loads' [-] (the
     #: window may hold the end of the load step, which no constant load fits: 0.5 missed a wrong Mx at 0.56).
     ambiguity_ratio: float = 0.75
-    #: After a check, the watch waits this many windows [-].
+    #: After a check, the watch waits this many windows [-], times the back-off.
     ambiguity_holdoff: int = 5
+    #: Back-off of the watch: each check that does not switch doubles the wait, up to this factor [-] (5 × 40
+    #: × 16 updates = 1.6 s at 2 kHz); a switch or a window with a normal NIS resets it to 1. A check costs
+    #: about 90 ms, so a log whose NIS stays high (model mismatch, not ambiguity) pays a bounded price.
+    ambiguity_backoff: int = 16
     #: Convergence tolerance of the flexible solve: Σ|ΔQ_n| of the last step [N] (0.1 N ≈ 0.015 µε).
     tol: float = 0.1
     #: Maximum Newton steps per flexible solve.
@@ -232,9 +236,9 @@ class BearingUKFConfig(TomlTable):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"ukf.{name} must be >= 0, got {getattr(self, name)}")
         if not (self.ambiguity_nis >= 0 and self.ambiguity_window >= 4 and 0 < self.ambiguity_ratio <= 1
-                and self.ambiguity_holdoff >= 0):
+                and self.ambiguity_holdoff >= 0 and self.ambiguity_backoff >= 1):
             raise ValueError("ukf.ambiguity_*: need ambiguity_nis >= 0, ambiguity_window >= 4, 0 < ambiguity_ratio"
-                             " <= 1, ambiguity_holdoff >= 0")
+                             " <= 1, ambiguity_holdoff >= 0, ambiguity_backoff >= 1")
         if self.noise_rms == 0 and self.model_error_rms == 0:
             raise ValueError("ukf.noise_rms and ukf.model_error_rms cannot both be 0 (R would be singular)")
 
@@ -413,9 +417,10 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
     """Run the UKF over K samples in place (x, P, cw updated). See the module docstring.
 
     Ambiguity watch (``amb_thr`` > 0): the NIS per degree of freedom of the last W = len(``amb_buf``) updates
-    is kept in the ring buffer ``amb_buf`` with ``amb_st`` = [position, count, cooldown, triggered]; when its
-    mean exceeds ``amb_thr`` (and no cooldown is left) the block stops after that sample with
-    ``amb_st[3]`` = 1. Returns the number of samples processed."""
+    is kept in the ring buffer ``amb_buf`` with ``amb_st`` = [position, count, cooldown, triggered, calm seen,
+    (back-off, the caller's)]; when its mean exceeds ``amb_thr`` (and no cooldown is left) the block stops after
+    that sample with ``amb_st[3]`` = 1; a full window at or below it sets ``amb_st[4]`` = 1. Returns the number of
+    samples processed."""
     R = lay[0]
     G = lay[1]
     i_d = lay[2]
@@ -904,11 +909,13 @@ def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, 
                 amb_st[0] = (amb_st[0] + 1) % W
                 if amb_st[1] < W:
                     amb_st[1] += 1
-            if amb_st[1] == W and amb_st[2] == 0:
+            if amb_st[1] == W:
                 acc = 0.0
                 for j in range(W):
                     acc += amb_buf[j]
-                if acc > amb_thr * W:
+                if acc <= amb_thr * W:
+                    amb_st[4] = 1  # a calm window: the next high NIS is a new episode
+                elif amb_st[2] == 0:
                     amb_st[3] = 1
                     n_done = k + 1
                     break
@@ -1038,9 +1045,9 @@ class BearingUKF:
         #: ambiguity switches.
         self.counters = np.zeros(8, dtype=np.int64)
         #: Ambiguity watch: NIS per dof of the last updates (ring buffer) and [position, count, holdoff left,
-        #: triggered] (carried across blocks).
+        #: triggered, calm window seen, back-off exponent] (carried across blocks).
         self._amb_buf = np.zeros(config.ambiguity_window)
-        self._amb_st = np.zeros(4, dtype=np.int64)
+        self._amb_st = np.zeros(6, dtype=np.int64)
         #: Consecutive per-gauge rejections so far, per gauge (carried across blocks).
         self.rej_run = np.zeros(self.n_gauges, dtype=np.int64)
 
@@ -1129,15 +1136,26 @@ class BearingUKF:
                 *self.fast.model_arrays, o_x[k0:], o_sig[k0:], o_D[k0:], o_Pd[k0:], o_F[k0:], o_PF[k0:],
                 o_nis[k0:], o_dof[k0:], o_ld[k0:], o_gated[k0:], o_used[k0:], o_rej[k0:], o_inn[k0:], cnt,
                 cfg.ambiguity_nis, self._amb_buf, self._amb_st)
-            if self._amb_st[3]:
+            st = self._amb_st
+            if st[3]:
                 a = max(k0, k1 - self._amb_buf.size)
                 cnt[6] += 1
+                if st[4]:  # the NIS was normal since the last check: a new episode
+                    st[5] = 0
                 if self.resolve_ambiguity(x, P, cw, z[a:k1], valid[a:k1], o_x[a:k1, self.layout.cage]):
                     cnt[7] += 1
+                    st[5] = 0
                     log.info("load ambiguity: NIS per dof %.1f over the last %d updates; switched to loads %s",
                              float(self._amb_buf.mean()), self._amb_buf.size, np.round(x[self.layout.loads], 1))
-                self._amb_st[1] = 0  # refill the window before the next check
-                self._amb_st[2] = cfg.ambiguity_holdoff * self._amb_buf.size
+                    wait = 1
+                else:
+                    wait = 1 << int(st[5])
+                    if wait < cfg.ambiguity_backoff:
+                        st[5] += 1
+                    wait = min(wait, cfg.ambiguity_backoff)
+                st[1] = 0  # refill the window before the next check
+                st[4] = 0
+                st[2] = cfg.ambiguity_holdoff * wait * self._amb_buf.size
             k0 = k1
         self.counters += cnt
         return BlockResult(o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,

@@ -185,14 +185,19 @@ def format_summary(res: dict) -> str:
              f"the rest is reading, acquisition and the first run's compilation)"]
     if res.get("anis") is not None:
         lines.append(f"average NIS:    {res['anis']:.2f} ({res['anis_per_dof']:.2f} per gauge)")
-    lines.append(f"gated samples:  {res['gated_samples']}; acquisitions: {res['acquisitions']}")
+    lines.append(f"gated samples:  {res['gated_samples']}; acquisitions: {res['acquisitions']}"
+                 + (f"; load-sign checks: {res['ambiguity_checks']} ({res.get('ambiguity_switches', 0)} switched)"
+                    if res.get("ambiguity_checks") else ""))
     if res["masked_gauges"]:
         lines.append("masked gauges:  " + ", ".join(
             f"#{g}: {d['invalid_samples']} invalid, {d['rejected_samples']} rejected"
             for g, d in res["masked_gauges"].items()))
     acc = res.get("accuracy")
     if acc:
-        lines.append(f"accuracy after {res['burn_in_s']:.3f} s burn-in (SI: N, N m):")
+        mel = res.get("model_error_loads")
+        lines.append(f"accuracy after {res['burn_in_s']:.3f} s burn-in (SI: N, N m)"
+                     + (f"; σ includes the model-error allowance {', '.join(f'{v:g}' for v in mel)}"
+                        if mel and any(mel) else "") + ":")
         lines.append(f"  {'load':<4} {'rmse':>9} {'nrmse':>7} {'bias':>9} {'max_abs':>9} {'cov2σ':>6}")
         for name in LOAD_NAMES:
             a = acc[name]

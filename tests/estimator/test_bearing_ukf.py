@@ -240,27 +240,32 @@ def test_ambiguity_check_keeps_the_right_basin(meas):
 
 
 def test_ambiguity_watch_checks_on_persistent_nis(meas):
-    """A filter started with (Fz, My) reversed and a tight load covariance runs with NIS per dof well above 2;
-    the watch then checks (counted), and without it (``ambiguity_nis = 0``) nothing is checked. Both runs
-    return finite estimates."""
+    """A filter started with (Fz, My) reversed and a tight load covariance runs away (no sign flip of its loads
+    reaches the truth) with NIS per dof well above 2 for the whole 0.6 s. Without the watch
+    (``ambiguity_nis = 0``) nothing is checked; with it and no back-off it checks about every window
+    (holdoff 1 window); the back-off (waits 1, 2, 4, … windows) cuts that at least in half. All runs return
+    finite estimates."""
     F_true = np.array([4000.0, 0.0, -3000.0, 0.0, 1000.0])
+    K = 1200
     runs = {}
-    for thr in (0.0, 2.0):
-        ukf = BearingUKF(meas, BearingUKFConfig(ambiguity_nis=thr), theta="series")
-        z, valid, cage = _window(ukf, F_true, K=400)
+    for name, kw in (("off", {"ambiguity_nis": 0.0}), ("flat", {"ambiguity_holdoff": 1, "ambiguity_backoff": 1}),
+                     ("backoff", {"ambiguity_holdoff": 1})):
+        ukf = BearingUKF(meas, BearingUKFConfig(**kw), theta="series")
+        z, valid, cage = _window(ukf, F_true, K=K)
         x, P, cw = ukf.initial([0.02, -0.04], F_true * [1, 1, -1, 1, -1])
         P[ukf.layout.loads, ukf.layout.loads] *= 1e-4
-        r = ukf.run_block(x, P, cw, z, valid, np.full(400, 104.7), np.full(400, 5e-4))
+        r = ukf.run_block(x, P, cw, z, valid, np.full(K, 104.7), np.full(K, 5e-4))
         assert np.isfinite(r.loads).all()
-        runs[thr] = (r, ukf.counters.copy())
-    r_off, c_off = runs[0.0]
+        runs[name] = (r, ukf.counters.copy())
+    r_off, c_off = runs["off"]
     assert np.nanmean(r_off.nis[-40:] / r_off.nis_dof[-40:]) > 2.0
     assert c_off[6] == 0
-    assert runs[2.0][1][6] >= 1
+    n_flat, n_back = runs["flat"][1][6], runs["backoff"][1][6]
+    assert n_flat >= 10 and 1 <= n_back <= n_flat // 2, (n_flat, n_back)
 
 
 def test_ambiguity_config_errors():
     for kw in ({"ambiguity_nis": -1.0}, {"ambiguity_window": 2}, {"ambiguity_ratio": 0.0},
-               {"ambiguity_ratio": 1.5}, {"ambiguity_holdoff": -1}):
+               {"ambiguity_ratio": 1.5}, {"ambiguity_holdoff": -1}, {"ambiguity_backoff": 0}):
         with pytest.raises(ValueError, match="ambiguity"):
             BearingUKFConfig(**kw)
