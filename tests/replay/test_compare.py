@@ -33,13 +33,20 @@ def _cli(argv) -> tuple[int, str]:
     return code, buf.getvalue()
 
 
-def _same_accuracy(a: dict, b: dict) -> None:
+#: Tolerance between runs in different processes [-]: the estimator's fast-math kernels (reassociation) compiled
+#: in a process and the same kernels loaded from numba's on-disk cache may round differently (measured: 8e-9
+#: relative in an RMSE over 0.4 s); within one process, or between two that both load the cache, the figures
+#: are identical. Mixing up samples, runs or logs changes them by far more.
+CROSS_PROCESS_REL = 1e-7
+
+
+def _same_accuracy(a: dict, b: dict, rel: float = 1e-12) -> None:
     for name in LOADS:
         for k in STATS:
             x, y = a[name][k], b[name][k]
             assert (x is None) == (y is None), (name, k)
             if x is not None:
-                assert x == pytest.approx(y, rel=1e-12, abs=1e-12), (name, k)
+                assert x == pytest.approx(y, rel=rel, abs=1e-12), (name, k)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -156,9 +163,9 @@ def test_runs_are_the_replays_own_figures(compared, direct):
     for r in runs:
         d = direct[(Path(r["log"]).name, r["shapes"])]
         assert r["n_samples"] == d["n_samples"] == round(DUR * 2000)
-        _same_accuracy(r["accuracy"], d["accuracy"])
+        _same_accuracy(r["accuracy"], d["accuracy"], CROSS_PROCESS_REL)  # workers against this process
         for k in ("anees", "anis", "anis_per_dof", "burn_in_s"):
-            assert r[k] == pytest.approx(d[k], rel=1e-12), k
+            assert r[k] == pytest.approx(d[k], rel=CROSS_PROCESS_REL), k
         # compute time: the replay's, less the plot collection; compilation is not in it
         assert 0 < r["wall_s"] < 30
         assert r["realtime_factor"] == pytest.approx(r["duration_s"] / r["wall_s"], rel=1e-12)
@@ -190,8 +197,8 @@ def test_parallel_equals_serial(compared, tmp_path, fe_cache):
     assert code == 0
     one = json.loads(text)["runs"]
     assert len(one) == 1
-    _same_accuracy(one[0]["accuracy"], res["runs"][2]["accuracy"])
-    assert one[0]["anees"] == pytest.approx(res["runs"][2]["anees"], rel=1e-12)
+    _same_accuracy(one[0]["accuracy"], res["runs"][2]["accuracy"], CROSS_PROCESS_REL)
+    assert one[0]["anees"] == pytest.approx(res["runs"][2]["anees"], rel=CROSS_PROCESS_REL)
     assert not list(tmp_path.glob("*.png"))
 
 
