@@ -33,20 +33,21 @@ def _cli(argv) -> tuple[int, str]:
     return code, buf.getvalue()
 
 
-#: Tolerance between runs in different processes [-]: the estimator's fast-math kernels (reassociation) compiled
-#: in a process and the same kernels loaded from numba's on-disk cache may round differently (measured: 8e-9
-#: relative in an RMSE over 0.4 s); within one process, or between two that both load the cache, the figures
-#: are identical. Mixing up samples, runs or logs changes them by far more.
-CROSS_PROCESS_REL = 1e-7
+#: Tolerance between runs in different processes: the estimator's fast-math kernels (reassociation) compiled in
+#: a process and the same kernels loaded from numba's on-disk cache may round differently (measured over 0.4 s:
+#: 2e-6 N in an RMSE of 282 N, 8e-7 N in a bias of 6 N), so relative 1e-7 and absolute 1e-4 [N, N m; for the
+#: coverage, a fraction, below one sample in 500]; within one process, or between two that both load the
+#: cache, the figures are identical. Mixing up samples, runs or logs changes them by far more.
+CROSS_PROCESS = {"rel": 1e-7, "abs": 1e-4}
 
 
-def _same_accuracy(a: dict, b: dict, rel: float = 1e-12) -> None:
+def _same_accuracy(a: dict, b: dict, rel: float = 1e-12, abs: float = 1e-12) -> None:
     for name in LOADS:
         for k in STATS:
             x, y = a[name][k], b[name][k]
             assert (x is None) == (y is None), (name, k)
             if x is not None:
-                assert x == pytest.approx(y, rel=rel, abs=1e-12), (name, k)
+                assert x == pytest.approx(y, rel=rel, abs=abs), (name, k)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -163,9 +164,9 @@ def test_runs_are_the_replays_own_figures(compared, direct):
     for r in runs:
         d = direct[(Path(r["log"]).name, r["shapes"])]
         assert r["n_samples"] == d["n_samples"] == round(DUR * 2000)
-        _same_accuracy(r["accuracy"], d["accuracy"], CROSS_PROCESS_REL)  # workers against this process
+        _same_accuracy(r["accuracy"], d["accuracy"], **CROSS_PROCESS)  # workers against this process
         for k in ("anees", "anis", "anis_per_dof", "burn_in_s"):
-            assert r[k] == pytest.approx(d[k], rel=CROSS_PROCESS_REL), k
+            assert r[k] == pytest.approx(d[k], **CROSS_PROCESS), k
         # compute time: the replay's, less the plot collection; compilation is not in it
         assert 0 < r["wall_s"] < 30
         assert r["realtime_factor"] == pytest.approx(r["duration_s"] / r["wall_s"], rel=1e-12)
@@ -197,8 +198,8 @@ def test_parallel_equals_serial(compared, tmp_path, fe_cache):
     assert code == 0
     one = json.loads(text)["runs"]
     assert len(one) == 1
-    _same_accuracy(one[0]["accuracy"], res["runs"][2]["accuracy"], CROSS_PROCESS_REL)
-    assert one[0]["anees"] == pytest.approx(res["runs"][2]["anees"], rel=CROSS_PROCESS_REL)
+    _same_accuracy(one[0]["accuracy"], res["runs"][2]["accuracy"], **CROSS_PROCESS)
+    assert one[0]["anees"] == pytest.approx(res["runs"][2]["anees"], **CROSS_PROCESS)
     assert not list(tmp_path.glob("*.png"))
 
 
