@@ -1171,13 +1171,18 @@ class BearingUKF:
     def window_h(self, x, cw, loads, cage) -> np.ndarray:
         """Gauge strains (K, G) of K samples at constant ``loads`` (5,) (or per sample (K, 5)) with the cage
         phases ``cage`` (K, R), the gauge states as in ``x``; ``cw`` warm start (updated)."""
-        lay, G = self.layout, self.n_gauges
         cage = np.ascontiguousarray(cage, dtype=float)
         Fs = np.ascontiguousarray(np.broadcast_to(np.asarray(loads, float), (cage.shape[0], 5)))
         out = _window_model(cage, Fs, cw, self.config.tol, self.config.max_iter, *self.fast.model_arrays)
-        eps = out[:, :G]
+        return self._gauge_strains(x, out)
+
+    def _gauge_strains(self, x, out) -> np.ndarray:
+        """z = (1 + g)(ε + Δz ∂ε/∂z) + b: the model's strains and axial derivatives ``out`` (..., n_out) with
+        the gauge states of ``x`` (those the layout has)."""
+        lay, G = self.layout, self.n_gauges
+        eps = out[..., :G]
         if lay.position:
-            eps = eps + x[lay.i_position:lay.i_position + G] * out[:, G:2 * G]
+            eps = eps + x[lay.i_position:lay.i_position + G] * out[..., G:2 * G]
         if lay.gain:
             eps = eps * (1.0 + x[lay.i_gain:lay.i_gain + G])
         if lay.bias:
@@ -1342,17 +1347,8 @@ class BearingUKF:
 
     def hx_point(self, x, cw) -> np.ndarray:
         """Gauge strains (G,) of one state ``x`` (n,), the flexible inverse solved to ``config.tol``."""
-        lay = self.layout
         out, _, _ = self.solve_point(x, cw)
-        G = self.n_gauges
-        eps = out[:G]
-        if lay.position:
-            eps = eps + x[lay.i_position:lay.i_position + G] * out[G:2 * G]
-        if lay.gain:
-            eps = eps * (1.0 + x[lay.i_gain:lay.i_gain + self.n_gauges])
-        if lay.bias:
-            eps = eps + x[lay.i_bias:lay.i_bias + self.n_gauges]
-        return eps
+        return self._gauge_strains(x, out)
 
     def fx_point(self, x, dt, speed):
         """The process model of one state (the filterpy reference's fx)."""
