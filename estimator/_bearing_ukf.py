@@ -1048,6 +1048,9 @@ class BearingUKF:
         #: triggered, calm window seen, back-off exponent] (carried across blocks).
         self._amb_buf = np.zeros(config.ambiguity_window)
         self._amb_st = np.zeros(6, dtype=np.int64)
+        #: The last samples of the previous blocks (strain, valid, the filter's cage phases), so that a check
+        #: window may reach back across a block boundary.
+        self._amb_hist = None
         #: Consecutive per-gauge rejections so far, per gauge (carried across blocks).
         self.rej_run = np.zeros(self.n_gauges, dtype=np.int64)
 
@@ -1076,6 +1079,7 @@ class BearingUKF:
         cfg, lay = self.config, self.layout
         self.rej_run[:] = 0
         self._amb_st[:] = 0
+        self._amb_hist = None
         x = np.zeros(lay.n)
         x[lay.cage] = (np.asarray(cage, float) + 0.5 * self.period) % self.period - 0.5 * self.period
         if loads is not None:
@@ -1138,11 +1142,11 @@ class BearingUKF:
                 cfg.ambiguity_nis, self._amb_buf, self._amb_st)
             st = self._amb_st
             if st[3]:
-                a = max(k0, k1 - self._amb_buf.size)
                 cnt[6] += 1
                 if st[4]:  # the NIS was normal since the last check: a new episode
                     st[5] = 0
-                if self.resolve_ambiguity(x, P, cw, z[a:k1], valid[a:k1], o_x[a:k1, self.layout.cage]):
+                if self.resolve_ambiguity(x, P, cw, *self._check_window(z, valid, o_x, k0, k1,
+                                                                         self._amb_buf.size)):
                     cnt[7] += 1
                     st[5] = 0
                     log.info("load ambiguity: NIS per dof %.1f over the last %d updates; switched to loads %s",
@@ -1157,9 +1161,31 @@ class BearingUKF:
                 st[4] = 0
                 st[2] = cfg.ambiguity_holdoff * wait * self._amb_buf.size
             k0 = k1
+        if cfg.ambiguity_nis > 0:
+            L = self._amb_buf.size
+            cage = o_x[:, self.layout.cage]
+            if self._amb_hist is not None and Kk < L:
+                hz, hv, hc = self._amb_hist
+                z, valid, cage = np.concatenate([hz, z]), np.concatenate([hv, valid]), np.concatenate([hc, cage])
+            self._amb_hist = (z[-L:].copy(), valid[-L:].copy(), cage[-L:].copy())
         self.counters += cnt
         return BlockResult(o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
                            int(cnt[0]), int(cnt[1]), int(cnt[2]), int(cnt[3]))
+
+    def _check_window(self, z, valid, o_x, k0, k1, L):
+        """The last ``L`` samples up to ``k1`` of this block for a check: (z, valid, cage), from ``k0`` on (the
+        samples before were filtered with loads that a previous check may have changed), reaching back into
+        the previous blocks (``_amb_hist``) when this block's first samples are part of the window."""
+        cage = o_x[:, self.layout.cage]
+        a = max(k0, k1 - L)
+        zw, vw, cw_ = z[a:k1], valid[a:k1], cage[a:k1]
+        if a == 0 and k1 < L and self._amb_hist is not None:
+            hz, hv, hc = self._amb_hist
+            m = min(L - k1, hz.shape[0])
+            if m > 0:
+                zw, vw, cw_ = (np.concatenate([hz[-m:], zw]), np.concatenate([hv[-m:], vw]),
+                               np.concatenate([hc[-m:], cw_]))
+        return zw, vw, cw_
 
     def ambiguity_hypotheses(self, loads) -> np.ndarray:
         """Load hypotheses of the ambiguity check (2⁵ − 1, 5) [N, N m]: ``loads`` with every non-empty subset
@@ -1236,6 +1262,8 @@ class BearingUKF:
             F, c = refine(hyps[i])
             if c < best_c:
                 best_F, best_c = F, c
+        log.debug("ambiguity check over %d samples: refined current loads %s cost %.1f, best %s cost %.1f",
+                  z.shape[0], np.round(cur_F, 1), cur_c, np.round(best_F, 1), best_c)
         if not best_c < cfg.ambiguity_ratio * cur_c:
             return False
         i0 = lay.loads.start

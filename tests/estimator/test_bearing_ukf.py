@@ -264,6 +264,38 @@ def test_ambiguity_watch_checks_on_persistent_nis(meas):
     assert n_flat >= 10 and 1 <= n_back <= n_flat // 2, (n_flat, n_back)
 
 
+def test_ambiguity_check_window_spans_blocks(meas):
+    """The check's window is the last ``ambiguity_window`` samples even where they began in an earlier block:
+    the run of the persistent-NIS case above (holdoff 1 window, no back-off) fed in blocks of 25 samples
+    checks at the same samples, on windows of 40 samples, and gives the same loads as one block of 1200 to
+    0.5 N, N m (the flexible solves start each block from a cold scratch and stop at ``tol`` = 0.1 N, so the
+    paths differ within the solver tolerance: 0.04 measured)."""
+    F_true = np.array([4000.0, 0.0, -3000.0, 0.0, 1000.0])
+    K, B = 1200, 25
+    out = []
+    for blocks in (1, K // B):
+        ukf = BearingUKF(meas, BearingUKFConfig(ambiguity_holdoff=1, ambiguity_backoff=1), theta="series")
+        z, valid, cage = _window(ukf, F_true, K=K)
+        x, P, cw = ukf.initial([0.02, -0.04], F_true * [1, 1, -1, 1, -1])
+        P[ukf.layout.loads, ukf.layout.loads] *= 1e-4
+        seen = []
+        orig = ukf.resolve_ambiguity
+
+        def spy(x, P, cw, z, valid, cage, **kw):
+            seen.append(z.shape[0])
+            return orig(x, P, cw, z, valid, cage, **kw)
+
+        ukf.resolve_ambiguity = spy
+        loads = []
+        for zb, vb in zip(np.array_split(z, blocks), np.array_split(valid, blocks)):
+            n = zb.shape[0]
+            loads.append(ukf.run_block(x, P, cw, zb, vb, np.full(n, 104.7), np.full(n, 5e-4)).loads)
+        out.append((ukf.counters[6], seen, np.concatenate(loads)))
+    (c1, s1, F1), (c2, s2, F2) = out
+    assert c1 == c2 >= 10 and s1 == s2 == [40] * c1, (c1, c2, s1, s2)
+    np.testing.assert_allclose(F2, F1, rtol=0, atol=0.5)
+
+
 def test_ambiguity_config_errors():
     for kw in ({"ambiguity_nis": -1.0}, {"ambiguity_window": 2}, {"ambiguity_ratio": 0.0},
                {"ambiguity_ratio": 1.5}, {"ambiguity_holdoff": -1}, {"ambiguity_backoff": 0}):
