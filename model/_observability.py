@@ -232,8 +232,130 @@ def observability(measurement, loads, *, speed_rpm: float = 1000.0, n_phases: in
     return analyse(J, K, noise=noise, sample_rate=sample_rate, rtol=rtol, units=units)
 
 
+#: Amplitude of the sign test for a load that is zero at the operating point [N, N, N, N m, N m].
+DEFAULT_SIGN_AMPLITUDE = np.array([2000.0, 2000.0, 2000.0, 500.0, 500.0])
+#: χ² distance at which two hypotheses count as told apart (5σ) [-].
+SIGN_CHI2 = 25.0
+
+
+class SignSeparation(NamedTuple):
+    """How well the strains tell a load's sign (:func:`sign_separation`); per load (Fx … My)."""
+
+    #: Amplitude a_j of the test: F_j = +a_j against F_j = −a_j, the other loads as given [N, N m].
+    amplitude: np.ndarray
+    #: rms over the gauges and samples of h(+a_j) − h(−a_j) [m/m].
+    raw_rms: np.ndarray
+    #: The same after the least-squares adjustment of the other four loads (linearised at −a_j) and of one
+    #: offset per gauge: what no nearby state of the filter can explain [m/m].
+    residual_rms: np.ndarray
+    #: rms of h(+a_j) − h(F with F_j = 0): the size of the load's own signal, for scale [m/m].
+    change_rms: np.ndarray
+    #: Samples of white noise σ = ``noise`` after which the residual reaches a χ² distance of ``chi2``
+    #: (all gauges together) [-]; inf where the residual is 0.
+    samples_to_separate: np.ndarray
+    n_gauges: int
+    n_samples: int
+    noise: float
+    sample_rate: float
+    chi2: float
+
+    @property
+    def time_to_separate(self) -> np.ndarray:
+        """:attr:`samples_to_separate` at :attr:`sample_rate` [s]."""
+        return self.samples_to_separate / self.sample_rate
+
+
+def sign_separation(measurement, loads, amplitudes=None, *, speed_rpm: float = 1000.0,
+                    n_phases: int | None = None, row_offsets=(0.0, 0.25, 0.5, 0.75),
+                    noise: float = DEFAULT_NOISE, sample_rate: float = SAMPLE_RATE,
+                    chi2: float = SIGN_CHI2) -> SignSeparation:
+    """Sign test of each load: the strains of F_j = +a_j against F_j = −a_j (the other loads as in ``loads``).
+
+    The response of a gauge to a load can be nearly even in it: a tilting moment or an axial load bends
+    the ring much the same way either sign (the loaded side moves with the sign, the gauges see the size).
+    A filter is a local method: it moves to the nearer of two near-mirror basins, and only a global
+    check (the UKF's ambiguity watch) tells them apart. This measures how near: the difference of the two
+    hypotheses' strains over one ball pass (``n_phases`` samples, or those of ``speed_rpm`` at
+    ``sample_rate``), at each relative phase of the rows' cages in ``row_offsets`` (fractions of the ball
+    spacing; the cages of a real bearing drift against each other), before and after the least-squares
+    adjustment of what a filter would adjust locally: the other four loads (Jacobian by central
+    differences at −a_j, steps 1e-3 a) and one offset per gauge. Where the residual is a fraction of a
+    microstrain, gauge offsets and the other loads nearly explain the reversed sign, and model error of
+    that size hides it. ``amplitudes`` (5,) default to |F_j|, or :data:`DEFAULT_SIGN_AMPLITUDE` where
+    F_j = 0. The flexible model (eqs. 9, 13–19) is solved for δ_D at every sample, the strain by eq. (6)'s
+    measurement model.
+    """
+    from ._flexible import solve_flexible
+    from ._kinematics import loaded_cage_ratio
+
+    balls: BallSet = measurement.balls
+    ring: RingModel = measurement.ring
+    F = np.asarray(loads, float)
+    if F.shape != (5,):
+        raise ValueError(f"loads: expected (5,) [N, N m], got {F.shape}")
+    if amplitudes is None:
+        amp = np.where(np.abs(F) > 0, np.abs(F), DEFAULT_SIGN_AMPLITUDE)
+    else:
+        amp = np.asarray(amplitudes, float)
+        if amp.shape != (5,) or not np.all(amp > 0):
+            raise ValueError(f"amplitudes: expected 5 values > 0 [N, N m], got {amp}")
+    if not (noise > 0 and sample_rate > 0 and chi2 > 0):
+        raise ValueError("noise, sample_rate and chi2 must be > 0")
+    n_balls = {r.n_balls for r in balls.bearing.rows}
+    if len(n_balls) != 1:
+        raise ValueError(f"rows with different ball counts {sorted(n_balls)}: no common ball-pass period")
+    Z = n_balls.pop()
+    n_rows = len(balls.bearing.rows)
+    if n_phases is None:
+        _, fs0 = solve_flexible(balls, ring, F)
+        n_phases = phases_per_ball_pass(speed_rpm, float(np.mean(loaded_cage_ratio(balls, fs0.state))), Z,
+                                        sample_rate)
+    theta = cage_phases(int(n_phases), Z)
+    offs = np.asarray(row_offsets, float) * 2 * math.pi / Z
+    cage = np.concatenate([theta[:, None] + offs[i] * np.arange(n_rows)[None, :] for i in range(offs.size)])
+    if n_rows == 1:
+        cage = cage[:, 0]
+    n = cage.shape[0]
+
+    def h(Fv):
+        """Strains (H, n, G) of the load vectors Fv (H, 5) at every sample."""
+        Fb = np.repeat(Fv, n, axis=0)
+        cb = np.tile(cage, (Fv.shape[0],) + (1,) * (cage.ndim - 1))
+        sol, _ = solve_flexible(balls, ring, Fb, cb)
+        return measurement.h(sol.displacement, cb).reshape(Fv.shape[0], n, -1)
+
+    G = measurement.n_gauges
+    raw, res, chg = np.zeros(5), np.zeros(5), np.zeros(5)
+    for j in range(5):
+        Fp, Fm, F0 = F.copy(), F.copy(), F.copy()
+        Fp[j], Fm[j], F0[j] = amp[j], -amp[j], 0.0
+        others = [l for l in range(5) if l != j]
+        step = 1e-3 * amp[others]
+        probes = [Fp, Fm, F0]
+        for l, d in zip(others, step):
+            for sgn in (1.0, -1.0):
+                q = Fm.copy()
+                q[l] += sgn * d
+                probes.append(q)
+        y = h(np.array(probes))
+        r = (y[0] - y[1]).ravel()
+        cols = [((y[3 + 2 * i] - y[4 + 2 * i]) / (2 * d)).ravel() for i, d in enumerate(step)]
+        for g in range(G):
+            c = np.zeros((n, G))
+            c[:, g] = 1.0
+            cols.append(c.ravel())
+        A = np.column_stack(cols)
+        coef, *_ = np.linalg.lstsq(A, r, rcond=None)
+        raw[j] = math.sqrt(float(np.mean(r * r)))
+        res[j] = math.sqrt(float(np.mean((r - A @ coef) ** 2)))
+        chg[j] = math.sqrt(float(np.mean((y[0] - y[2]) ** 2)))
+    with np.errstate(divide="ignore"):
+        samples = np.where(res > 0, chi2 * noise**2 / (G * np.maximum(res, 1e-300) ** 2), np.inf)
+    return SignSeparation(amp, raw, res, chg, samples, G, n, float(noise), float(sample_rate), float(chi2))
+
+
 __all__ = [
-    "DEFAULT_NOISE", "DEFAULT_RTOL", "DELTA_UNITS", "LOAD_UNITS", "Observability", "SAMPLE_RATE",
+    "DEFAULT_NOISE", "DEFAULT_SIGN_AMPLITUDE", "SIGN_CHI2", "SignSeparation", "sign_separation", "DEFAULT_RTOL", "DELTA_UNITS", "LOAD_UNITS", "Observability", "SAMPLE_RATE",
     "analyse", "cage_phases", "crlb_from_fisher", "fisher_information", "load_fisher", "observability",
     "phases_per_ball_pass", "pitch_units", "spectrum",
 ]

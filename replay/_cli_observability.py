@@ -137,6 +137,41 @@ def observability_report(fe, idx, loads, *, shapes: int = 6, speed_rpm: float = 
     }
 
 
+def sign_report(fe, idx, loads, *, shapes: int = 6, speed_rpm: float = 1000.0, noise: float = 1e-6,
+                amplitudes=None) -> dict:
+    """The sign test (:func:`flexbearing.model._observability.sign_separation`) as the JSON object
+    ``sign_separation`` of docs/observability.md (SI units; inf as null)."""
+    from flexbearing.model import _observability as obs
+
+    meas = layout_measurement(fe, idx, shapes)
+    s = obs.sign_separation(meas, loads, amplitudes, speed_rpm=speed_rpm, noise=noise)
+    per = {}
+    for j, n in enumerate(LOAD_NAMES):
+        per[n] = {"amplitude": float(s.amplitude[j]), "raw_rms": float(s.raw_rms[j]),
+                  "residual_rms": float(s.residual_rms[j]), "change_rms": float(s.change_rms[j]),
+                  "samples_to_separate": _finite(s.samples_to_separate[j]),
+                  "time_to_separate_s": _finite(s.time_to_separate[j])}
+    return {"n_samples": s.n_samples, "chi2": s.chi2, "loads": per}
+
+
+def format_signs(sg: dict) -> str:
+    """A readable table of :func:`sign_report`."""
+    out = ["", f"sign test: F_j = +a against -a, the others as given, over {sg['n_samples']} samples "
+           "(one ball pass at 4 relative phases of the row cages)",
+           f"{'load':6s} {'a':>8s} {'+a vs -a':>9s} {'residual':>9s} {'+a vs 0':>9s} {'samples to':>11s}",
+           f"{'':6s} {'':8s} {'[µε rms]':>9s} {'[µε rms]':>9s} {'[µε rms]':>9s} "
+           f"{'chi2 ' + format(sg['chi2'], 'g'):>11s}"]
+    for n in LOAD_NAMES:
+        d = sg["loads"][n]
+        k = d["samples_to_separate"]
+        out.append(f"{n:6s} {d['amplitude']:8.0f} {d['raw_rms'] * 1e6:9.2f} {d['residual_rms'] * 1e6:9.2f} "
+                   f"{d['change_rms'] * 1e6:9.2f} {k if k is None else format(k, '11.1f'):>11}")
+    out.append("residual: after the least-squares adjustment of the other four loads and one offset per gauge "
+               "(what a filter can adjust locally); a response nearly even in a load (residual << '+a vs 0') "
+               "gives two near-mirror solutions")
+    return "\n".join(out)
+
+
 def format_report(rep: dict) -> str:
     """A readable table of :func:`observability_report`."""
     L = rep["load"]
@@ -177,9 +212,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         rep = observability_report(fe, idx, loads, shapes=args.shapes, speed_rpm=args.speed,
                                    noise=args.noise * 1e-6)
+        if args.signs:
+            rep["sign_separation"] = sign_report(fe, idx, loads, shapes=args.shapes, speed_rpm=args.speed,
+                                                 noise=args.noise * 1e-6)
     except EquilibriumError as e:
         raise ValueError(str(e)) from None
-    print(json.dumps(rep, indent=2) if args.json else format_report(rep))
+    if args.json:
+        print(json.dumps(rep, indent=2))
+    else:
+        print(format_report(rep) + ("\n" + format_signs(rep["sign_separation"]) if args.signs else ""))
     return 0
 
 
@@ -204,5 +245,8 @@ def add_subcommand(sub) -> None:
                    help="shaft speed: sets the samples per ball pass at 2 kHz (default 1000 rpm)")
     p.add_argument("--noise", type=float, default=1.0, metavar="MICROSTRAIN",
                    help="white gauge noise per sample, σ [µε] (default 1)")
+    p.add_argument("--signs", action="store_true",
+                   help="also the sign test: how much the strains of F_j = +a and -a differ, before and after "
+                   "adjusting the other loads and the gauge offsets (near-mirror solutions; a few seconds)")
     p.add_argument("--json", action="store_true", help="print one JSON object (docs/observability.md)")
     p.set_defaults(handler=run)

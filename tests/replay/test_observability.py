@@ -216,3 +216,56 @@ def test_json_keys(ring_fe, tmp_path, capsys, default):
     assert d["noise"] == 2e-6 and d["load"]["Fx"] == 4000.0 and d["load"]["My"] == 0.0
     assert _cli() == 0
     assert "rank 5 of 5" in capsys.readouterr().out
+
+
+#: Operating point and amplitudes of the `steps` scenario's holds: Fx 4 kN, one load at a time at ±a.
+STEPS_BASE = [4000.0, 0.0, 0.0, 0.0, 0.0]
+STEPS_AMP = [4000.0, 3000.0, 4000.0, 1500.0, 1500.0]
+
+
+@pytest.fixture(scope="module")
+def signs(ring_fe):
+    return obs.sign_separation(cli.layout_measurement(ring_fe, range(8), 6), STEPS_BASE, STEPS_AMP)
+
+
+def test_sign_test_moments_are_nearly_even_forces_odd(signs):
+    """Physics of the 8-gauge layout at Fx 4 kN (measured ratios in brackets): a tilting moment bends the ring
+    nearly the same either sign, so ±1.5 kN m differ by < 15 % of the moment's own signal (7 %); the radial
+    forces are odd, +a against −a about twice the signal of +a against 0 (1.98, 1.99); the axial force's
+    signal is small (3 µε for 4 kN). The offsets explain most of a radial force's reversal: what remains is
+    the ball-pass ripple, < 10 % of the raw difference (4 %). Contracts: the adjustment only removes (residual
+    ≤ raw), the sample count is χ² σ² / (G residual²)."""
+    r = signs.raw_rms / signs.change_rms
+    assert np.all(r[3:] < 0.15), r
+    assert np.all(r[:2] > 1.5), r
+    assert signs.change_rms[2] < 5e-6 < signs.change_rms[0]
+    assert np.all(signs.residual_rms[:2] < 0.1 * signs.raw_rms[:2]), signs.residual_rms
+    assert np.all(signs.residual_rms <= signs.raw_rms * (1 + 1e-12))
+    np.testing.assert_allclose(signs.samples_to_separate,
+                               signs.chi2 * signs.noise**2 / (signs.n_gauges * signs.residual_rms**2), rtol=1e-12)
+    np.testing.assert_allclose(signs.time_to_separate, signs.samples_to_separate / signs.sample_rate, rtol=1e-12)
+    assert signs.n_samples == 4 * 19 and signs.n_gauges == 8
+    np.testing.assert_array_equal(signs.amplitude, STEPS_AMP)
+
+
+def test_sign_test_errors(ring_fe):
+    meas = cli.layout_measurement(ring_fe, range(8), 0)
+    with pytest.raises(ValueError, match="loads"):
+        obs.sign_separation(meas, [1.0, 2.0])
+    with pytest.raises(ValueError, match="amplitudes"):
+        obs.sign_separation(meas, STEPS_BASE, [1.0, 0.0, 1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="noise"):
+        obs.sign_separation(meas, STEPS_BASE, noise=0.0)
+
+
+def test_cli_signs(ring_fe, capsys):
+    assert _cli("--signs", "--shapes", "0", "--json") == 0
+    rep = json.loads(capsys.readouterr().out)
+    sg = rep["sign_separation"]
+    assert set(sg["loads"]) == {"Fx", "Fy", "Fz", "Mx", "My"} and sg["n_samples"] == 4 * rep["n_phases"]
+    # rig case 1: the amplitudes are |F_j|, and the zero Fz gets the default amplitude
+    assert sg["loads"]["Fx"]["amplitude"] == 4900.0 and sg["loads"]["Fz"]["amplitude"] == 2000.0
+    assert all(0 < d["residual_rms"] <= d["raw_rms"] for d in sg["loads"].values())
+    assert _cli("--signs", "--shapes", "0") == 0
+    out = capsys.readouterr().out
+    assert "sign test" in out and "residual" in out
