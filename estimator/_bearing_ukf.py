@@ -177,16 +177,19 @@ class BearingUKFConfig(TomlTable):
     #: (:meth:`BearingUKF.resolve_ambiguity`); a consistent filter has about 1 (0.5–0.9 measured on the rig
     #: cases), a filter stuck with a wrong-signed (Fz, My) or Mx after a large step 2.5–2.8.
     ambiguity_nis: float = 2.0
-    #: Window of the ambiguity watch [updates] (20 ms at 2 kHz; the check uses the same samples).
-    ambiguity_window: int = 40
+    #: Window of the ambiguity watch [updates] (10 ms at 2 kHz; the check uses the same samples). 20 reacts
+    #: sooner than 40 after a sign step of a moment (calibration programme, seeds 21–23: whole-log Mx RMSE
+    #: 246–266 → 133–139 N m, no hold wrong either way; docs/estimation.md).
+    ambiguity_window: int = 20
     #: Move to a hypothesis whose refined window cost is below this fraction of the current loads' [-] (the
     #: window may hold the end of the load step, which no constant load fits: 0.5 missed a wrong Mx at 0.56).
     ambiguity_ratio: float = 0.75
     #: After a check, the watch waits this many windows [-], times the back-off.
     ambiguity_holdoff: int = 5
-    #: Back-off of the watch: each check that does not switch doubles the wait, up to this factor [-] (5 × 40
-    #: × 16 updates = 1.6 s at 2 kHz); a switch or a window with a normal NIS resets it to 1. A check costs
-    #: about 90 ms, so a log whose NIS stays high (model mismatch, not ambiguity) pays a bounded price.
+    #: Back-off of the watch: each check that does not switch doubles the wait, up to this factor [-] (5 × 20
+    #: × 16 updates = 0.8 s at 2 kHz); a switch or a window with a normal NIS resets it to 1. A check costs
+    #: about its window's length in samples × 3.5 ms here (70 ms for 20), so a log whose NIS stays high
+    #: (model mismatch, not ambiguity) pays a bounded price.
     ambiguity_backoff: int = 16
     #: Convergence tolerance of the flexible solve: Σ|ΔQ_n| of the last step [N] (0.1 N ≈ 0.015 µε).
     tol: float = 0.1

@@ -267,7 +267,7 @@ def test_ambiguity_watch_checks_on_persistent_nis(meas):
 def test_ambiguity_check_window_spans_blocks(meas):
     """The check's window is the last ``ambiguity_window`` samples even where they began in an earlier block:
     the run of the persistent-NIS case above (holdoff 1 window, no back-off) fed in blocks of 25 samples
-    checks at the same samples, on windows of 40 samples, and gives the same loads as one block of 1200 to
+    checks at the same samples, on whole windows, and gives the same loads as one block of 1200 to
     0.5 N, N m (the flexible solves start each block from a cold scratch and stop at ``tol`` = 0.1 N, so the
     paths differ within the solver tolerance: 0.04 measured)."""
     F_true = np.array([4000.0, 0.0, -3000.0, 0.0, 1000.0])
@@ -292,7 +292,8 @@ def test_ambiguity_check_window_spans_blocks(meas):
             loads.append(ukf.run_block(x, P, cw, zb, vb, np.full(n, 104.7), np.full(n, 5e-4)).loads)
         out.append((ukf.counters[6], seen, np.concatenate(loads)))
     (c1, s1, F1), (c2, s2, F2) = out
-    assert c1 == c2 >= 10 and s1 == s2 == [40] * c1, (c1, c2, s1, s2)
+    W = BearingUKFConfig().ambiguity_window
+    assert c1 == c2 >= 10 and s1 == s2 == [W] * c1, (c1, c2, s1, s2)
     np.testing.assert_allclose(F2, F1, rtol=0, atol=0.5)
 
 
