@@ -25,8 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -60,25 +58,16 @@ def _segment(log_path, n):
 def time_row(seg, n, **overrides) -> dict:
     """Best-of-three µs per sample of the compiled step with ``BearingUKFConfig(**bench settings, **overrides)``."""
     from flexbearing.estimator._bearing_ukf import BearingUKFConfig
+    from flexbearing.replay._cli_bench import time_fast_path
     from flexbearing.replay._replay import ReplayConfig, build_ukf
 
     z, v, w, dt, fs = seg
     kw = {"shapes": 6, "gate": "off", "gauge_errors": "estimate", "position_mode": "estimate", **overrides}
     ukf = build_ukf(ReplayConfig(ukf=BearingUKFConfig(**kw)))
-    nA = max(8, int(round(ukf.config.acquire_s * fs)))
-    a = ukf.acquire(z[:nA], v[:nA], w[:nA], dt[:nA])
-    x0, P0, cw0 = ukf.initial(a.cage, a.loads, a.bias, a.delta)
-    ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:5], v[:5], w[:5], dt[:5])  # JIT warm-up
-    best = math.inf
-    for _ in range(3):
-        ukf.counters[:] = 0
-        t0 = time.perf_counter()
-        ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:n], v[:n], w[:n], dt[:n])
-        best = min(best, time.perf_counter() - t0)
-    us = best / n * 1e6
+    us, steps, _ = time_fast_path(ukf, z, v, w, dt, n)
     return {"us_per_sample": us, "realtime_factor": 1e6 / fs / us, "n_states": ukf.layout.n,
-            "n_sigma": 2 * ukf.layout.n + 1, "steps_mean": float(ukf.counters[4] / n),
-            "steps_sigma_points": float(ukf.counters[5] / n), "config": overrides}
+            "n_sigma": 2 * ukf.layout.n + 1, "steps_mean": steps["mean"],
+            "steps_sigma_points": steps["sigma_points"], "config": overrides}
 
 
 def main(argv=None) -> int:

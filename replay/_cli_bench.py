@@ -44,6 +44,25 @@ def _default_log() -> Path:
     return next(p for p in find_sample_logs() if p.name == "rig-case-1.mcap")
 
 
+def time_fast_path(ukf, z, v, w, dt, n, repeats: int = 3):
+    """Acquire on the first samples, then the best of ``repeats`` timed ``run_block`` calls over ``n`` samples
+    (after a JIT warm-up). Returns (µs per sample, mean solver steps per sample {mean, sigma_points}, the
+    acquisition's (x0, P0, cw0))."""
+    fs = 1.0 / float(dt[0])
+    nA = max(8, int(round(ukf.config.acquire_s * fs)))
+    a = ukf.acquire(z[:nA], v[:nA], w[:nA], dt[:nA])
+    x0, P0, cw0 = ukf.initial(a.cage, a.loads, a.bias, a.delta)
+    ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:5], v[:5], w[:5], dt[:5])  # JIT warm-up
+    best = math.inf
+    for _ in range(repeats):
+        ukf.counters[:] = 0
+        t0 = time.perf_counter()
+        ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:n], v[:n], w[:n], dt[:n])
+        best = min(best, time.perf_counter() - t0)
+    steps = {"mean": float(ukf.counters[4] / n), "sigma_points": float(ukf.counters[5] / n)}
+    return best / n * 1e6, steps, (x0, P0, cw0)
+
+
 def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
     import numpy as np
 
@@ -62,19 +81,8 @@ def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
     v = np.concatenate([b.valid for b in blocks])
     w = np.concatenate([b.shaft_speed for b in blocks])
     dt = np.full(z.shape[0], 1.0 / fs)
-    nA = int(round(ukf.config.acquire_s * fs))
-    a = ukf.acquire(z[:nA], v[:nA], w[:nA], dt[:nA])
-    x0, P0, cw0 = ukf.initial(a.cage, a.loads, a.bias, a.delta)
-    ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:5], v[:5], w[:5], dt[:5])  # JIT warm-up
     n_fast = min(n_fast, z.shape[0])
-    best = math.inf
-    for _ in range(3):
-        ukf.counters[:] = 0
-        t0 = time.perf_counter()
-        ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:n_fast], v[:n_fast], w[:n_fast], dt[:n_fast])
-        best = min(best, time.perf_counter() - t0)
-    us_fast = best / n_fast * 1e6
-    steps = {"mean": float(ukf.counters[4] / n_fast), "sigma_points": float(ukf.counters[5] / n_fast)}
+    us_fast, steps, (x0, P0, cw0) = time_fast_path(ukf, z, v, w, dt, n_fast)
     run_filterpy_reference(ukf, x0, P0, cw0, z[:2], v[:2], w[:2], dt[:2])  # JIT warm-up of the point model
     t0 = time.perf_counter()
     run_filterpy_reference(ukf, x0, P0, cw0, z[:n_fp], v[:n_fp], w[:n_fp], dt[:n_fp])
