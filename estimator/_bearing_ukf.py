@@ -179,7 +179,7 @@ class BearingUKFConfig(TomlTable):
     ambiguity_nis: float = 2.0
     #: Window of the ambiguity watch [updates] (10 ms at 2 kHz; the check uses the same samples). 20 reacts
     #: sooner than 40 after a sign step of a moment (calibration programme, seeds 21–23: whole-log Mx RMSE
-    #: 246–266 → 133–139 N m, no hold wrong either way; docs/estimation.md).
+    #: 244–266 → 133–139 N m, no hold wrong either way; docs/estimation.md).
     ambiguity_window: int = 20
     #: Move to a hypothesis whose refined window cost is below this fraction of the current loads' [-] (the
     #: window may hold the end of the load step, which no constant load fits: 0.5 missed a wrong Mx at 0.56).
@@ -188,8 +188,9 @@ class BearingUKFConfig(TomlTable):
     ambiguity_holdoff: int = 5
     #: Back-off of the watch: each check that does not switch doubles the wait, up to this factor [-] (5 × 20
     #: × 16 updates = 0.8 s at 2 kHz); a switch or a window with a normal NIS resets it to 1. A check costs
-    #: about its window's length in samples × 3.5 ms here (70 ms for 20), so a log whose NIS stays high
-    #: (model mismatch, not ambiguity) pays a bounded price.
+    #: 65–70 ms with a 20-update window (90–145 ms with 40) on the machine of docs/estimation.md, so a log
+    #: whose NIS stays high (model mismatch, not ambiguity) pays a bounded price: at most one check per
+    #: 0.8 s of log once backed off (about 9 % of the log's duration).
     ambiguity_backoff: int = 16
     #: Convergence tolerance of the flexible solve: Σ|ΔQ_n| of the last step [N] (0.1 N ≈ 0.015 µε).
     tol: float = 0.1
@@ -240,8 +241,10 @@ class BearingUKFConfig(TomlTable):
                 raise ValueError(f"ukf.{name} must be >= 0, got {getattr(self, name)}")
         if not (self.ambiguity_nis >= 0 and self.ambiguity_window >= 4 and 0 < self.ambiguity_ratio <= 1
                 and self.ambiguity_holdoff >= 0 and self.ambiguity_backoff >= 1):
-            raise ValueError("ukf.ambiguity_*: need ambiguity_nis >= 0, ambiguity_window >= 4, 0 < ambiguity_ratio"
-                             " <= 1, ambiguity_holdoff >= 0, ambiguity_backoff >= 1")
+            raise ValueError(f"ukf.ambiguity_*: need ambiguity_nis >= 0 ({self.ambiguity_nis}), ambiguity_window"
+                             f" >= 4 ({self.ambiguity_window}), 0 < ambiguity_ratio <= 1 ({self.ambiguity_ratio}),"
+                             f" ambiguity_holdoff >= 0 ({self.ambiguity_holdoff}), ambiguity_backoff >= 1"
+                             f" ({self.ambiguity_backoff})")
         if self.noise_rms == 0 and self.model_error_rms == 0:
             raise ValueError("ukf.noise_rms and ukf.model_error_rms cannot both be 0 (R would be singular)")
 
@@ -1054,6 +1057,9 @@ class BearingUKF:
         #: The last samples of the previous blocks (strain, valid, the filter's cage phases), so that a check
         #: window may reach back across a block boundary.
         self._amb_hist = None
+        #: Sample period of the last block [s] (a block that starts later than two periods after it starts
+        #: after a gap, and the history is dropped).
+        self._amb_dt = math.inf
         #: Consecutive per-gauge rejections so far, per gauge (carried across blocks).
         self.rej_run = np.zeros(self.n_gauges, dtype=np.int64)
 
@@ -1117,6 +1123,10 @@ class BearingUKF:
         valid = np.ascontiguousarray(valid, dtype=np.bool_)
         speed = np.ascontiguousarray(np.broadcast_to(speed, (Kk,)), dtype=float)
         dt = np.ascontiguousarray(np.broadcast_to(dt, (Kk,)), dtype=float)
+        if self._amb_hist is not None and Kk and dt[0] > 2.0 * float(np.median(dt) if Kk > 1 else self._amb_dt):
+            self._amb_hist = None  # a data gap before this block: a check window must not span it
+        if Kk > 1:
+            self._amb_dt = float(np.median(dt))
         n = self.layout.n
         o_x = np.empty((Kk, n))
         o_sig = np.empty((Kk, n))

@@ -255,6 +255,8 @@ class SignSeparation(NamedTuple):
     samples_to_separate: np.ndarray
     n_gauges: int
     n_samples: int
+    #: Relative phases of the rows' cages used, as fractions of the ball spacing [-].
+    row_offsets: tuple
     noise: float
     sample_rate: float
     chi2: float
@@ -271,19 +273,25 @@ def sign_separation(measurement, loads, amplitudes=None, *, speed_rpm: float = 1
                     chi2: float = SIGN_CHI2) -> SignSeparation:
     """Sign test of each load: the strains of F_j = +a_j against F_j = −a_j (the other loads as in ``loads``).
 
-    The response of a gauge to a load can be nearly even in it: a tilting moment or an axial load bends
-    the ring much the same way either sign (the loaded side moves with the sign, the gauges see the size).
-    A filter is a local method: it moves to the nearer of two near-mirror basins, and only a global
-    check (the UKF's ambiguity watch) tells them apart. This measures how near: the difference of the two
-    hypotheses' strains over one ball pass (``n_phases`` samples, or those of ``speed_rpm`` at
-    ``sample_rate``), at each relative phase of the rows' cages in ``row_offsets`` (fractions of the ball
-    spacing; the cages of a real bearing drift against each other), before and after the least-squares
-    adjustment of what a filter would adjust locally: the other four loads (Jacobian by central
-    differences at −a_j, steps 1e-3 a) and one offset per gauge. Where the residual is a fraction of a
-    microstrain, gauge offsets and the other loads nearly explain the reversed sign, and model error of
-    that size hides it. ``amplitudes`` (5,) default to |F_j|, or :data:`DEFAULT_SIGN_AMPLITUDE` where
-    F_j = 0. The flexible model (eqs. 9, 13–19) is solved for δ_D at every sample, the strain by eq. (6)'s
-    measurement model.
+    Two readings, both per load:
+
+    * ``raw_rms / change_rms``, how even the response is: a tilting moment bends the ring much the same way
+      either sign (the loaded side moves with the sign, the gauges mostly see the size). Where it is small,
+      the gradient of the strains in that load is small near zero, and a filter (a local method) passing
+      through zero on a load step can move into the mirror basin.
+    * ``residual_rms`` against the noise and the model error, how visible the mirror is: the difference of
+      the two hypotheses' strains after the least-squares adjustment of what a filter adjusts locally, the
+      other four loads (linearised at −a_j, central differences with steps 1e-3 a) and one offset per gauge;
+      the load itself is held at −a_j. A large residual means the wrong sign does not fit (the filter's NIS
+      rises and the UKF's ambiguity watch fires); a residual of the order of the model error means the
+      mirror fits nearly as well and the filter may stay there. Only single-load reversals are tested
+      (the watch also tests joint ones, such as (Fz, My)).
+
+    The strains are taken over one ball pass (``n_phases`` samples, or those of ``speed_rpm`` at
+    ``sample_rate``) at each relative phase of the rows' cages in ``row_offsets`` (fractions of the ball
+    spacing; the cages of a real bearing drift against each other; one phase for a one-row bearing).
+    ``amplitudes`` (5,) default to |F_j|, or :data:`DEFAULT_SIGN_AMPLITUDE` where F_j = 0. The flexible
+    model (eqs. 9, 13–19) is solved for δ_D at every sample, the strain by eq. (6)'s measurement model.
     """
     from ._flexible import solve_flexible
     from ._kinematics import loaded_cage_ratio
@@ -299,8 +307,14 @@ def sign_separation(measurement, loads, amplitudes=None, *, speed_rpm: float = 1
         amp = np.asarray(amplitudes, float)
         if amp.shape != (5,) or not np.all(amp > 0):
             raise ValueError(f"amplitudes: expected 5 values > 0 [N, N m], got {amp}")
-    if not (noise > 0 and sample_rate > 0 and chi2 > 0):
-        raise ValueError("noise, sample_rate and chi2 must be > 0")
+    for name, v in (("noise", noise), ("sample_rate", sample_rate), ("chi2", chi2)):
+        if not v > 0:
+            raise ValueError(f"{name} must be > 0, got {v}")
+    if n_phases is not None and not int(n_phases) >= 1:
+        raise ValueError(f"n_phases must be >= 1, got {n_phases}")
+    row_offsets = tuple(float(o) for o in row_offsets)
+    if not row_offsets:
+        raise ValueError("row_offsets: need at least one relative phase")
     n_balls = {r.n_balls for r in balls.bearing.rows}
     if len(n_balls) != 1:
         raise ValueError(f"rows with different ball counts {sorted(n_balls)}: no common ball-pass period")
@@ -311,6 +325,8 @@ def sign_separation(measurement, loads, amplitudes=None, *, speed_rpm: float = 1
         n_phases = phases_per_ball_pass(speed_rpm, float(np.mean(loaded_cage_ratio(balls, fs0.state))), Z,
                                         sample_rate)
     theta = cage_phases(int(n_phases), Z)
+    if n_rows == 1:
+        row_offsets = (0.0,)  # nothing to shift against
     offs = np.asarray(row_offsets, float) * 2 * math.pi / Z
     cage = np.concatenate([theta[:, None] + offs[i] * np.arange(n_rows)[None, :] for i in range(offs.size)])
     if n_rows == 1:
@@ -351,11 +367,13 @@ def sign_separation(measurement, loads, amplitudes=None, *, speed_rpm: float = 1
         chg[j] = math.sqrt(float(np.mean((y[0] - y[2]) ** 2)))
     with np.errstate(divide="ignore"):
         samples = np.where(res > 0, chi2 * noise**2 / (G * np.maximum(res, 1e-300) ** 2), np.inf)
-    return SignSeparation(amp, raw, res, chg, samples, G, n, float(noise), float(sample_rate), float(chi2))
+    return SignSeparation(amp, raw, res, chg, samples, G, n, row_offsets, float(noise), float(sample_rate),
+                          float(chi2))
 
 
 __all__ = [
-    "DEFAULT_NOISE", "DEFAULT_SIGN_AMPLITUDE", "SIGN_CHI2", "SignSeparation", "sign_separation", "DEFAULT_RTOL", "DELTA_UNITS", "LOAD_UNITS", "Observability", "SAMPLE_RATE",
-    "analyse", "cage_phases", "crlb_from_fisher", "fisher_information", "load_fisher", "observability",
-    "phases_per_ball_pass", "pitch_units", "spectrum",
+    "DEFAULT_NOISE", "DEFAULT_RTOL", "DEFAULT_SIGN_AMPLITUDE", "DELTA_UNITS", "LOAD_UNITS", "Observability",
+    "SAMPLE_RATE", "SIGN_CHI2", "SignSeparation", "analyse", "cage_phases", "crlb_from_fisher",
+    "fisher_information", "load_fisher", "observability", "phases_per_ball_pass", "pitch_units",
+    "sign_separation", "spectrum",
 ]

@@ -55,9 +55,10 @@ def time_fast_path(ukf, z, v, w, dt, n, repeats: int = 3):
     ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:5], v[:5], w[:5], dt[:5])  # JIT warm-up
     best = math.inf
     for _ in range(repeats):
+        x, P, cw = ukf.initial(a.cage, a.loads, a.bias, a.delta)  # every run from the same filter state
         ukf.counters[:] = 0
         t0 = time.perf_counter()
-        ukf.run_block(x0.copy(), P0.copy(), cw0.copy(), z[:n], v[:n], w[:n], dt[:n])
+        ukf.run_block(x, P, cw, z[:n], v[:n], w[:n], dt[:n])
         best = min(best, time.perf_counter() - t0)
     steps = {"mean": float(ukf.counters[4] / n), "sigma_points": float(ukf.counters[5] / n)}
     return best / n * 1e6, steps, (x0, P0, cw0)

@@ -151,13 +151,13 @@ def sign_report(fe, idx, loads, *, shapes: int = 6, speed_rpm: float = 1000.0, n
                   "residual_rms": float(s.residual_rms[j]), "change_rms": float(s.change_rms[j]),
                   "samples_to_separate": _finite(s.samples_to_separate[j]),
                   "time_to_separate_s": _finite(s.time_to_separate[j])}
-    return {"n_samples": s.n_samples, "chi2": s.chi2, "loads": per}
+    return {"n_samples": s.n_samples, "row_offsets": list(s.row_offsets), "chi2": s.chi2, "loads": per}
 
 
 def format_signs(sg: dict) -> str:
     """A readable table of :func:`sign_report`."""
     out = ["", f"sign test: F_j = +a against -a, the others as given, over {sg['n_samples']} samples "
-           "(one ball pass at 4 relative phases of the row cages)",
+           f"(one ball pass at {len(sg['row_offsets'])} relative phase(s) of the row cages)",
            f"{'load':6s} {'a':>8s} {'+a vs -a':>9s} {'residual':>9s} {'+a vs 0':>9s} {'samples to':>11s}",
            f"{'':6s} {'':8s} {'[µε rms]':>9s} {'[µε rms]':>9s} {'[µε rms]':>9s} "
            f"{'chi2 ' + format(sg['chi2'], 'g'):>11s}"]
@@ -165,10 +165,11 @@ def format_signs(sg: dict) -> str:
         d = sg["loads"][n]
         k = d["samples_to_separate"]
         out.append(f"{n:6s} {d['amplitude']:8.0f} {d['raw_rms'] * 1e6:9.2f} {d['residual_rms'] * 1e6:9.2f} "
-                   f"{d['change_rms'] * 1e6:9.2f} {k if k is None else format(k, '11.1f'):>11}")
-    out.append("residual: after the least-squares adjustment of the other four loads and one offset per gauge "
-               "(what a filter can adjust locally); a response nearly even in a load (residual << '+a vs 0') "
-               "gives two near-mirror solutions")
+                   f"{d['change_rms'] * 1e6:9.2f} {'inf' if k is None else format(k, '11.1f'):>11}")
+    out.append("'+a vs -a' small against '+a vs 0': the response is nearly even in that load, and a filter "
+               "passing through zero can move into the mirror basin; residual (after the least-squares adjustment "
+               "of the other four loads and one offset per gauge): how visible the mirror is against noise and "
+               "model error (large: the NIS rises and the ambiguity watch fires; about 1 µε: the mirror fits)")
     return "\n".join(out)
 
 

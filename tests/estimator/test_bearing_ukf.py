@@ -265,15 +265,16 @@ def test_ambiguity_watch_checks_on_persistent_nis(meas):
 
 
 def test_ambiguity_check_window_spans_blocks(meas):
-    """The check's window is the last ``ambiguity_window`` samples even where they began in an earlier block:
-    the run of the persistent-NIS case above (holdoff 1 window, no back-off) fed in blocks of 25 samples
-    checks at the same samples, on whole windows, and gives the same loads as one block of 1200 to
-    0.5 N, N m (the flexible solves start each block from a cold scratch and stop at ``tol`` = 0.1 N, so the
-    paths differ within the solver tolerance: 0.04 measured)."""
+    """The check's window is the last ``ambiguity_window`` samples even where they began in earlier blocks: the
+    run of the persistent-NIS case above (holdoff 1 window, no back-off) fed in blocks of 25 samples and in
+    blocks of 7 (shorter than the 20-sample window) checks after the same samples, on the same strain
+    windows (equal) with the same cage phases (to 1e-6 rad), as one block of 1200 samples; the loads agree to
+    2 N, N m (the flexible solves start each block from a cold scratch and stop at ``tol`` = 0.1 N, so the
+    paths differ within the solver tolerance: 0.05 N measured with blocks of 25, 0.53 N with blocks of 7)."""
     F_true = np.array([4000.0, 0.0, -3000.0, 0.0, 1000.0])
-    K, B = 1200, 25
+    K = 1200
     out = []
-    for blocks in (1, K // B):
+    for n_blocks in (1, K // 25, K // 7):
         ukf = BearingUKF(meas, BearingUKFConfig(ambiguity_holdoff=1, ambiguity_backoff=1), theta="series")
         z, valid, cage = _window(ukf, F_true, K=K)
         x, P, cw = ukf.initial([0.02, -0.04], F_true * [1, 1, -1, 1, -1])
@@ -282,23 +283,29 @@ def test_ambiguity_check_window_spans_blocks(meas):
         orig = ukf.resolve_ambiguity
 
         def spy(x, P, cw, z, valid, cage, **kw):
-            seen.append(z.shape[0])
+            seen.append((z.copy(), cage.copy()))
             return orig(x, P, cw, z, valid, cage, **kw)
 
         ukf.resolve_ambiguity = spy
         loads = []
-        for zb, vb in zip(np.array_split(z, blocks), np.array_split(valid, blocks)):
+        for zb, vb in zip(np.array_split(z, n_blocks), np.array_split(valid, n_blocks)):
             n = zb.shape[0]
             loads.append(ukf.run_block(x, P, cw, zb, vb, np.full(n, 104.7), np.full(n, 5e-4)).loads)
-        out.append((ukf.counters[6], seen, np.concatenate(loads)))
-    (c1, s1, F1), (c2, s2, F2) = out
+        out.append((int(ukf.counters[6]), seen, np.concatenate(loads)))
     W = BearingUKFConfig().ambiguity_window
-    assert c1 == c2 >= 10 and s1 == s2 == [W] * c1, (c1, c2, s1, s2)
-    np.testing.assert_allclose(F2, F1, rtol=0, atol=0.5)
+    c1, s1, F1 = out[0]
+    assert c1 >= 10 and all(w[0].shape[0] == W for w in s1)
+    for c2, s2, F2 in out[1:]:
+        assert c2 == c1
+        for (za, ca), (zb, cb) in zip(s1, s2):
+            np.testing.assert_array_equal(zb, za)
+            np.testing.assert_allclose(cb, ca, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(F2, F1, rtol=0, atol=2.0)
 
 
 def test_ambiguity_config_errors():
     for kw in ({"ambiguity_nis": -1.0}, {"ambiguity_window": 2}, {"ambiguity_ratio": 0.0},
                {"ambiguity_ratio": 1.5}, {"ambiguity_holdoff": -1}, {"ambiguity_backoff": 0}):
-        with pytest.raises(ValueError, match="ambiguity"):
+        (name, value), = kw.items()
+        with pytest.raises(ValueError, match=rf"{name} .*\({value}\)"):
             BearingUKFConfig(**kw)

@@ -229,23 +229,76 @@ def signs(ring_fe):
 
 
 def test_sign_test_moments_are_nearly_even_forces_odd(signs):
-    """Physics of the 8-gauge layout at Fx 4 kN (measured ratios in brackets): a tilting moment bends the ring
-    nearly the same either sign, so ±1.5 kN m differ by < 15 % of the moment's own signal (7 %); the radial
-    forces are odd, +a against −a about twice the signal of +a against 0 (1.98, 1.99); the axial force's
-    signal is small (3 µε for 4 kN). The offsets explain most of a radial force's reversal: what remains is
-    the ball-pass ripple, < 10 % of the raw difference (4 %). Contracts: the adjustment only removes (residual
-    ≤ raw), the sample count is χ² σ² / (G residual²)."""
+    """Physics of the 8-gauge layout at Fx 4 kN (measured in brackets). Evenness: a tilting moment bends the
+    ring nearly the same either sign, ±1.5 kN m differ by < 15 % of the moment's own signal (7 %), while the
+    radial forces are odd, +a against −a about twice +a against 0 (1.98, 1.99). Visibility against the 1 µε
+    noise: the moments' mirror does not fit, > 5 µε remain after adjusting the other loads and the offsets
+    (10.5, 10.9: the NIS shows it, the ambiguity watch can act); the axial force's does, < 1.5 µε (0.91: of
+    the order of the model-error allowance) from a signal of < 5 µε for 4 kN (3.0). The offsets explain most
+    of a radial force's reversal (its mean level): < 10 % of the raw difference remains (4 %)."""
     r = signs.raw_rms / signs.change_rms
     assert np.all(r[3:] < 0.15), r
     assert np.all(r[:2] > 1.5), r
-    assert signs.change_rms[2] < 5e-6 < signs.change_rms[0]
+    assert np.all(signs.residual_rms[3:] > 5e-6), signs.residual_rms
+    assert signs.residual_rms[2] < 1.5e-6 and signs.change_rms[2] < 5e-6 < signs.change_rms[0]
     assert np.all(signs.residual_rms[:2] < 0.1 * signs.raw_rms[:2]), signs.residual_rms
-    assert np.all(signs.residual_rms <= signs.raw_rms * (1 + 1e-12))
-    np.testing.assert_allclose(signs.samples_to_separate,
-                               signs.chi2 * signs.noise**2 / (signs.n_gauges * signs.residual_rms**2), rtol=1e-12)
-    np.testing.assert_allclose(signs.time_to_separate, signs.samples_to_separate / signs.sample_rate, rtol=1e-12)
-    assert signs.n_samples == 4 * 19 and signs.n_gauges == 8
+    assert signs.n_samples == 4 * 19 and signs.n_gauges == 8 and signs.row_offsets == (0.0, 0.25, 0.5, 0.75)
     np.testing.assert_array_equal(signs.amplitude, STEPS_AMP)
+
+
+class _LinearGauges:
+    """A stand-in measurement whose strains are linear in the loads: h = A(θ) F + c, A(θ) = A0 + A1 cos(Zθ)
+    with the loads passed through the (patched) flexible solve as δ_D."""
+
+    def __init__(self, A0, A1, c):
+        from flexbearing.model import ball_set, hbu3
+
+        self.balls, self.ring, self.A0, self.A1, self.c = ball_set(hbu3()), None, A0, A1, c
+        self.n_gauges = A0.shape[0]
+
+    def h(self, delta, cage):
+        th = np.asarray(cage)[:, 0]
+        A = self.A0[None] + self.A1[None] * np.cos(15 * th)[:, None, None]
+        return np.einsum("ngl,nl->ng", A, delta) + self.c
+
+
+def test_sign_test_on_a_linear_model(monkeypatch):
+    """Oracle for the adjustment: with strains linear in the loads, a load whose influence is twice another's
+    is mimicked exactly by that other load (residual below 1e-6 of the raw difference: the Jacobian's central
+    differences of strains ~1e-6 with steps of 0.1 N lose about 1e-8 to round-off, 4e-8 measured); a load
+    with an influence of its own keeps the part of 2a A_j outside the span of the other loads' columns and
+    the offsets, which an independent least-squares fit gives (to 1e-6 relative, the same round-off); its own
+    signal is a |A_j|; the sample count follows χ² σ² / (G residual²)."""
+    import types
+
+    from flexbearing.model import _flexible
+
+    def fake_solve(balls, ring, F, cage=None):
+        return types.SimpleNamespace(displacement=np.array(F, float)), None
+
+    monkeypatch.setattr(_flexible, "solve_flexible", fake_solve)
+    rng = np.random.default_rng(5)
+    G = 6
+    A0, A1 = rng.normal(size=(G, 5)), rng.normal(size=(G, 5))
+    A0[:, 4], A1[:, 4] = 2 * A0[:, 3], 2 * A1[:, 3]  # My acts as twice Mx
+    c = rng.normal(size=G)
+    meas = _LinearGauges(A0 * 1e-9, A1 * 1e-9, c * 1e-6)
+    amp = np.array([1000.0, 1000.0, 1000.0, 100.0, 100.0])
+    s = obs.sign_separation(meas, np.zeros(5), amp, n_phases=10, row_offsets=(0.0, 0.5))
+    assert s.n_samples == 20 and s.n_gauges == G
+    assert s.residual_rms[4] < 1e-6 * s.raw_rms[4] and s.raw_rms[4] > 0
+    # independent fit for Fx: columns of the other loads and the offsets over the same samples
+    th = np.concatenate([obs.cage_phases(10, 15)] * 2)
+    A = (A0[None] + A1[None] * np.cos(15 * th)[:, None, None]) * 1e-9  # (n, G, 5)
+    r = (2 * amp[0] * A[:, :, 0]).ravel()
+    cols = [A[:, :, l].ravel() for l in (1, 2, 3, 4)] + [np.tile(np.eye(G)[g], th.size) for g in range(G)]
+    M = np.column_stack(cols)
+    res = r - M @ np.linalg.lstsq(M, r, rcond=None)[0]
+    assert s.residual_rms[0] == pytest.approx(np.sqrt(np.mean(res**2)), rel=1e-6)
+    assert s.raw_rms[0] == pytest.approx(np.sqrt(np.mean(r**2)), rel=1e-12)
+    assert s.change_rms[0] == pytest.approx(0.5 * s.raw_rms[0], rel=1e-12)
+    np.testing.assert_allclose(s.samples_to_separate[:4], s.chi2 * s.noise**2 / (G * s.residual_rms[:4] ** 2),
+                               rtol=1e-12)
 
 
 def test_sign_test_errors(ring_fe):
@@ -254,8 +307,10 @@ def test_sign_test_errors(ring_fe):
         obs.sign_separation(meas, [1.0, 2.0])
     with pytest.raises(ValueError, match="amplitudes"):
         obs.sign_separation(meas, STEPS_BASE, [1.0, 0.0, 1.0, 1.0, 1.0])
-    with pytest.raises(ValueError, match="noise"):
-        obs.sign_separation(meas, STEPS_BASE, noise=0.0)
+    for kw, name in (({"noise": 0.0}, "noise"), ({"chi2": -1.0}, "chi2"), ({"sample_rate": 0.0}, "sample_rate"),
+                     ({"n_phases": 0}, "n_phases"), ({"row_offsets": ()}, "row_offsets")):
+        with pytest.raises(ValueError, match=f"^{name}"):
+            obs.sign_separation(meas, STEPS_BASE, **kw)
 
 
 def test_cli_signs(ring_fe, capsys):
@@ -263,6 +318,7 @@ def test_cli_signs(ring_fe, capsys):
     rep = json.loads(capsys.readouterr().out)
     sg = rep["sign_separation"]
     assert set(sg["loads"]) == {"Fx", "Fy", "Fz", "Mx", "My"} and sg["n_samples"] == 4 * rep["n_phases"]
+    assert sg["row_offsets"] == [0.0, 0.25, 0.5, 0.75]
     # rig case 1: the amplitudes are |F_j|, and the zero Fz gets the default amplitude
     assert sg["loads"]["Fx"]["amplitude"] == 4900.0 and sg["loads"]["Fz"]["amplitude"] == 2000.0
     assert all(0 < d["residual_rms"] <= d["raw_rms"] for d in sg["loads"].values())
