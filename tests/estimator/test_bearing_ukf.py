@@ -303,6 +303,26 @@ def test_ambiguity_check_window_spans_blocks(meas):
         np.testing.assert_allclose(F2, F1, rtol=0, atol=2.0)
 
 
+def test_ambiguity_history_is_dropped_after_a_gap(meas):
+    """A block that starts more than two sample periods after the previous one (a data gap shorter than the
+    re-acquisition gap) starts a new check window: the history then holds only the new block's samples; without
+    the gap it reaches back into the previous block (up to ``ambiguity_window`` samples)."""
+    F = np.array([4000.0, 0.0, 0.0, 0.0, 0.0])
+    W = BearingUKFConfig().ambiguity_window
+    sizes = {}
+    for gap in (False, True):
+        ukf = BearingUKF(meas, BearingUKFConfig(), theta="series")
+        z, valid, _ = _window(ukf, F, K=2 * W)
+        x, P, cw = ukf.initial([0.02, -0.04], F)
+        ukf.run_block(x, P, cw, z[:W], valid[:W], np.full(W, 104.7), np.full(W, 5e-4))
+        dt = np.full(3, 5e-4)
+        if gap:
+            dt[0] = 0.1
+        ukf.run_block(x, P, cw, z[W:W + 3], valid[W:W + 3], np.full(3, 104.7), dt)
+        sizes[gap] = ukf._amb_hist[0].shape[0]
+    assert sizes == {False: W, True: 3}, sizes
+
+
 def test_ambiguity_config_errors():
     for kw in ({"ambiguity_nis": -1.0}, {"ambiguity_window": 2}, {"ambiguity_ratio": 0.0},
                {"ambiguity_ratio": 1.5}, {"ambiguity_holdoff": -1}, {"ambiguity_backoff": 0}):
