@@ -27,7 +27,6 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
 
 ROWS = (
     ("default", {}),
@@ -42,28 +41,23 @@ ROWS = (
 
 
 def _segment(log_path, n):
-    from flexbearing.replay._log import open_log
+    from flexbearing.replay._cli_bench import read_segment
 
-    with open_log(log_path) as lg:
-        fs = lg.metadata.sample_rate_hz
-        blocks = list(lg.iter_blocks(t_end=(n + 200) / fs))
-    z = np.concatenate([b.strain for b in blocks])
-    v = np.concatenate([b.valid for b in blocks])
-    w = np.concatenate([b.shaft_speed for b in blocks])
-    if z.shape[0] < n + 100:
-        raise SystemExit(f"{log_path}: {z.shape[0]} samples, need at least {n + 100} for --samples {n}")
-    return z, v, w, np.full(z.shape[0], 1.0 / fs), fs
+    seg = read_segment(log_path, n)
+    if seg[0].shape[0] < n + 100:
+        raise SystemExit(f"{log_path}: {seg[0].shape[0]} samples, need at least {n + 100} for --samples {n}")
+    return seg
 
 
 def time_row(seg, n, **overrides) -> dict:
-    """Best-of-three µs per sample of the compiled step with ``BearingUKFConfig(**bench settings, **overrides)``."""
+    """Best-of-three µs per sample of the compiled step with ``BearingUKFConfig(**BENCH_UKF, M = 6,
+    **overrides)``."""
     from flexbearing.estimator._bearing_ukf import BearingUKFConfig
-    from flexbearing.replay._cli_bench import time_fast_path
+    from flexbearing.replay._cli_bench import BENCH_UKF, time_fast_path
     from flexbearing.replay._replay import ReplayConfig, build_ukf
 
     z, v, w, dt, fs = seg
-    kw = {"shapes": 6, "gate": "off", "gauge_errors": "estimate", "position_mode": "estimate", **overrides}
-    ukf = build_ukf(ReplayConfig(ukf=BearingUKFConfig(**kw)))
+    ukf = build_ukf(ReplayConfig(ukf=BearingUKFConfig(**{"shapes": 6, **BENCH_UKF, **overrides})))
     us, steps, _ = time_fast_path(ukf, z, v, w, dt, n)
     return {"us_per_sample": us, "realtime_factor": 1e6 / fs / us, "n_states": ukf.layout.n,
             "n_sigma": 2 * ukf.layout.n + 1, "steps_mean": steps["mean"],

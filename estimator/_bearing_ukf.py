@@ -1174,13 +1174,8 @@ class BearingUKF:
                 st[4] = 0
                 st[2] = cfg.ambiguity_holdoff * wait * self._amb_buf.size
             k0 = k1
-        if cfg.ambiguity_nis > 0:
-            L = self._amb_buf.size
-            cage = o_x[:, self.layout.cage]
-            if self._amb_hist is not None and Kk < L:
-                hz, hv, hc = self._amb_hist
-                z, valid, cage = np.concatenate([hz, z]), np.concatenate([hv, valid]), np.concatenate([hc, cage])
-            self._amb_hist = (z[-L:].copy(), valid[-L:].copy(), cage[-L:].copy())
+        if cfg.ambiguity_nis > 0:  # the next block's check may reach back into this one
+            self._amb_hist = tuple(a.copy() for a in self._check_window(z, valid, o_x, 0, Kk, self._amb_buf.size))
         self.counters += cnt
         return BlockResult(o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
                            int(cnt[0]), int(cnt[1]), int(cnt[2]), int(cnt[3]))

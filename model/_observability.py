@@ -341,6 +341,7 @@ def sign_separation(measurement, loads, amplitudes=None, *, speed_rpm: float = 1
         return measurement.h(sol.displacement, cb).reshape(Fv.shape[0], n, -1)
 
     G = measurement.n_gauges
+    offsets = np.tile(np.eye(G), (n, 1))  # (n G, G): one offset per gauge, the same at every sample
     raw, res, chg = np.zeros(5), np.zeros(5), np.zeros(5)
     for j in range(5):
         Fp, Fm, F0 = F.copy(), F.copy(), F.copy()
@@ -356,11 +357,7 @@ def sign_separation(measurement, loads, amplitudes=None, *, speed_rpm: float = 1
         y = h(np.array(probes))
         r = (y[0] - y[1]).ravel()
         cols = [((y[3 + 2 * i] - y[4 + 2 * i]) / (2 * d)).ravel() for i, d in enumerate(step)]
-        for g in range(G):
-            c = np.zeros((n, G))
-            c[:, g] = 1.0
-            cols.append(c.ravel())
-        A = np.column_stack(cols)
+        A = np.column_stack(cols + [offsets])
         coef, *_ = np.linalg.lstsq(A, r, rcond=None)
         raw[j] = math.sqrt(float(np.mean(r * r)))
         res[j] = math.sqrt(float(np.mean((r - A @ coef) ** 2)))

@@ -44,6 +44,25 @@ def _default_log() -> Path:
     return next(p for p in find_sample_logs() if p.name == "rig-case-1.mcap")
 
 
+#: The filter settings that the bench times (the filterpy reference has no gate and no consider states).
+BENCH_UKF = {"gate": "off", "gauge_errors": "estimate", "position_mode": "estimate"}
+
+
+def read_segment(log_path, n):
+    """The first ``n`` + 200 samples of a log as arrays: (strain, valid, shaft speed, dt, sample rate)."""
+    import numpy as np
+
+    from ._log import open_log
+
+    with open_log(log_path) as lg:
+        fs = lg.metadata.sample_rate_hz
+        blocks = list(lg.iter_blocks(t_end=(n + 200) / fs))
+    z = np.concatenate([b.strain for b in blocks])
+    v = np.concatenate([b.valid for b in blocks])
+    w = np.concatenate([b.shaft_speed for b in blocks])
+    return z, v, w, np.full(z.shape[0], 1.0 / fs), fs
+
+
 def time_fast_path(ukf, z, v, w, dt, n, repeats: int = 3):
     """Acquire on the first samples, then the best of ``repeats`` timed ``run_block`` calls over ``n`` samples
     (after a JIT warm-up). Returns (µs per sample, mean solver steps per sample {mean, sigma_points}, the
@@ -65,23 +84,12 @@ def time_fast_path(ukf, z, v, w, dt, n, repeats: int = 3):
 
 
 def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
-    import numpy as np
-
     from flexbearing.estimator._bearing_ukf import BearingUKFConfig, run_filterpy_reference
 
-    from ._log import open_log
     from ._replay import ReplayConfig, build_ukf
 
-    cfg = ReplayConfig(ukf=BearingUKFConfig(shapes=shapes, gate="off", gauge_errors="estimate",
-                                         position_mode="estimate"), theta=theta)
-    ukf = build_ukf(cfg)
-    with open_log(log_path) as lg:
-        blocks = list(lg.iter_blocks(t_end=(n_fast + 200) / lg.metadata.sample_rate_hz))
-        fs = lg.metadata.sample_rate_hz
-    z = np.concatenate([b.strain for b in blocks])
-    v = np.concatenate([b.valid for b in blocks])
-    w = np.concatenate([b.shaft_speed for b in blocks])
-    dt = np.full(z.shape[0], 1.0 / fs)
+    ukf = build_ukf(ReplayConfig(ukf=BearingUKFConfig(shapes=shapes, **BENCH_UKF), theta=theta))
+    z, v, w, dt, fs = read_segment(log_path, n_fast)
     n_fast = min(n_fast, z.shape[0])
     us_fast, steps, (x0, P0, cw0) = time_fast_path(ukf, z, v, w, dt, n_fast)
     run_filterpy_reference(ukf, x0, P0, cw0, z[:2], v[:2], w[:2], dt[:2])  # JIT warm-up of the point model
