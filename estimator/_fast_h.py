@@ -27,13 +27,15 @@ import math
 import numba as nb
 import numpy as np
 
-from flexbearing.model._measurement import StrainMeasurement
-from flexbearing.model._ring import SHARED_RADIAL
+from flexbearing.model import SHARED_RADIAL, StrainMeasurement
 
-#: LLVM fast-math flags of the kernels: reassociation (SIMD reductions), fused multiply-add, reciprocal
-#: multiplication, signed zeros ignored. Not "nnan"/"ninf": NaN and infinity keep their meaning (a NaN strain
-#: or a non-finite step must stay detectable).
-_FAST = {"reassoc", "contract", "arcp", "nsz"}
+#: LLVM fast-math flags of the kernels: fused multiply-add, reciprocal multiplication, signed zeros ignored.
+#: Not "nnan"/"ninf": NaN and infinity keep their meaning (a NaN strain or a non-finite step must stay
+#: detectable). Not "reassoc" (issue 15): a callee exists twice, its own compiled library and the copy linked
+#: into (and optimised again inside) each caller; a process that compiled the callee runs its own copy, one that
+#: loaded the caller from numba's cache runs the caller's copy, and with reassociation the two round
+#: differently. Without it every copy gives the same bits (tests/estimator/test_determinism.py).
+_FAST = {"contract", "arcp", "nsz"}
 
 
 @nb.njit(cache=True, fastmath=_FAST, error_model="numpy")
