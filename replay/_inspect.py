@@ -26,13 +26,13 @@ from __future__ import annotations
 
 import csv
 import math
-import os
-import tempfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from ._atomic import AtomicFile
 
 __all__ = ["RecordingError", "Recording", "read_recording", "summary", "entity_values", "write_entity_csv",
            "format_summary"]
@@ -362,27 +362,15 @@ def _cell(x) -> str:
 def write_entity_csv(rec, entity: str, csv_path) -> int:
     """Write :func:`entity_values` as CSV (numbers as ``repr``, an exact round trip), atomically; returns
     the number of rows."""
-    from ._log import _usual_permissions
-
     header, table = entity_values(rec, entity)
     out = Path(csv_path)
     if not out.parent.is_dir():
         raise ValueError(f"{out}: folder {out.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial")
-    try:
-        with os.fdopen(fd, "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f)
-            w.writerow(header)
-            for line in table:
-                w.writerow([_cell(x) for x in line])
-        _usual_permissions(tmp)
-        os.replace(tmp, out)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with AtomicFile(out, "w", newline="", inputs=(rec.path,)) as f:
+        w = csv.writer(f.file)
+        w.writerow(header)
+        for line in table:
+            w.writerow([_cell(x) for x in line])
     return len(table)
 
 

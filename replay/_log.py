@@ -21,7 +21,6 @@ rejected with a :class:`LogError` naming the file and topic/field, or handled as
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import dataclasses
 import heapq
@@ -31,7 +30,6 @@ import logging
 import math
 import os
 import struct
-import tempfile
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +43,7 @@ from mcap.data_stream import ReadDataStream
 from mcap.writer import CompressionType, Writer
 
 from . import _proto
+from ._atomic import AtomicFile, AtomicWriter, CommitOnExit  # noqa: F401 (CommitOnExit: re-exported)
 from ._proto import TOPICS
 
 logger = logging.getLogger("flexbearing.replay.log")
@@ -258,12 +257,6 @@ class LogMetadata:
 
 
 
-def _usual_permissions(path) -> None:
-    """mkstemp creates files 0600; give a finished output the permissions a plain open() would."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
-
 def _strain_factor(units: str, path, topic: str | None = _STRAIN) -> float:
     try:
         return STRAIN_UNITS[units]
@@ -275,21 +268,7 @@ def _strain_factor(units: str, path, topic: str | None = _STRAIN) -> float:
 # --------------------------------------------------------------------------------------------
 # Writer
 # --------------------------------------------------------------------------------------------
-class CommitOnExit:
-    """Context-manager protocol of the atomic writers: ``close()`` (finish, rename onto the target) when the
-    block ends normally, ``abort()`` (discard the temporary file) when it raises."""
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-
-
-class StrainLogWriter(CommitOnExit):
+class StrainLogWriter(AtomicWriter):
     """Write a strain log atomically.
 
     The file is written to a temporary name in the target folder and renamed onto ``path`` by
@@ -325,13 +304,10 @@ class StrainLogWriter(CommitOnExit):
         self._factor = 1.0 / _strain_factor(meta.strain_units, path)
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}[compression]
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent or ".", prefix=f".{self.path.name}.",
-                                   suffix=".partial")
-        self._tmp = Path(tmp)
-        self._file = os.fdopen(fd, "wb")
+        self._out = AtomicFile(self.path, "wb")
         self._closed = False
         try:
-            self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp,
+            self._writer = Writer(self._out.file, chunk_size=chunk_size, compression=comp,
                                   enable_data_crcs=True)
             self._writer.start(profile="", library=f"flexbearing/{_version()}")
             self._schemas: dict[str, int] = {}
@@ -343,31 +319,9 @@ class StrainLogWriter(CommitOnExit):
             self.abort()
             raise
 
-    def close(self) -> None:
-        """Finish the MCAP (index, footer), fsync and rename onto the target path."""
-        if self._closed:
-            return
-        try:
-            self._writer.finish()
-            self._file.flush()
-            os.fsync(self._file.fileno())
-            self._file.close()
-            _usual_permissions(self._tmp)
-            os.replace(self._tmp, self.path)
-        except BaseException:
-            self.abort()
-            raise
-        self._closed = True
-
-    def abort(self) -> None:
-        """Discard the temporary file; the target path is not touched."""
-        if self._closed:
-            return
-        self._closed = True
-        with contextlib.suppress(Exception):
-            self._file.close()
-        with contextlib.suppress(FileNotFoundError):
-            self._tmp.unlink()
+    def _finish(self) -> None:
+        """Finish the MCAP (index, footer); :meth:`close` then fsyncs and renames it onto the target."""
+        self._writer.finish()
 
     # -- writing ----------------------------------------------------------------------------
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
@@ -1560,25 +1514,18 @@ def export_topic_csv(path: str | os.PathLike, topic: str, out_csv: str | os.Path
     """
     out = Path(out_csv)
     with open_log(path, recover=recover, require=()) as log:
-        fd, tmp = tempfile.mkstemp(dir=out.parent or ".", prefix=f".{out.name}.", suffix=".partial")
         rows = 0
-        try:
-            with os.fdopen(fd, "w", newline="") as f:
-                w = csv.writer(f)
-                header = None
-                for blk in log.iter_topic(topic):
-                    if header is None:
-                        header = ["t_s"] + _csv_columns(topic, blk)
-                        w.writerow(header)
-                    cols = [blk.t[:, None]] + [v.reshape(len(blk.t), -1) for v in blk.data.values()]
-                    np.savetxt(f, np.hstack(cols), fmt="%.17g", delimiter=",")
-                    rows += len(blk.t)
+        with AtomicFile(out, "w", newline="", inputs=(path,)) as af:
+            f = af.file
+            w = csv.writer(f)
+            header = None
+            for blk in log.iter_topic(topic):
                 if header is None:
-                    raise MissingTopicError(path, f"topic {topic} has no messages", topic)
-            _usual_permissions(tmp)
-            os.replace(tmp, out)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            raise
+                    header = ["t_s"] + _csv_columns(topic, blk)
+                    w.writerow(header)
+                cols = [blk.t[:, None]] + [v.reshape(len(blk.t), -1) for v in blk.data.values()]
+                np.savetxt(f, np.hstack(cols), fmt="%.17g", delimiter=",")
+                rows += len(blk.t)
+            if header is None:
+                raise MissingTopicError(path, f"topic {topic} has no messages", topic)
     return rows

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -21,8 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from flexbearing.model._reference import RaceCompliance
-from flexbearing.model._ring import FitError, RingModel, fit_report, fit_ring_model
+from flexbearing.model import FitError, RaceCompliance, RingModel, fit_report, fit_ring_model
+
+from ._atomic import AtomicFile
 
 FE_FORMAT = "flexbearing-fe-results"
 RING_FORMAT = "flexbearing-ring-model"
@@ -103,25 +102,6 @@ def _hash_arrays(arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def _atomic_write(path: Path, write) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as f:  # on disk before the rename
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def save_fe_results(path, fe: FEResults) -> None:
     """Write ``fe`` as an FE results ``.npz`` (atomically)."""
     arrays = fe.arrays()
@@ -129,11 +109,10 @@ def save_fe_results(path, fe: FEResults) -> None:
     arrays["version"] = np.array(VERSION)
     arrays["meta_json"] = np.array(json.dumps(fe.meta, sort_keys=True))
 
-    def write(tmp):
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **arrays)
-
-    _atomic_write(Path(path), write)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with AtomicFile(path, "wb") as f:
+        np.savez_compressed(f.file, **arrays)
 
 
 def _uniform(name: str, x: np.ndarray, where: str) -> None:
@@ -220,15 +199,11 @@ def save_ring_model(path, ring: RingModel) -> tuple[Path, Path]:
     meta = dict(ring.meta, format=RING_FORMAT, version=VERSION, M=ring.M, K=ring.K, rows=list(ring.rows),
                 m0=ring.m0, arrays_sha256=_hash_arrays(arrays))
 
-    def write_npz(tmp):
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
-
-    def write_json(tmp):
-        Path(tmp).write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-
-    _atomic_write(npz, write_npz)
-    _atomic_write(js, write_json)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with AtomicFile(npz, "wb") as f:
+        np.savez(f.file, **arrays)
+    with AtomicFile(js, "w") as f:
+        f.write(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return npz, js
 
 

@@ -94,14 +94,14 @@ import logging
 import math
 import os
 import re
-import tempfile
 import time
 import uuid
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
-from ._log import CommitOnExit
+from ._atomic import AtomicFile, AtomicWriter, json_default
 
 log = logging.getLogger("flexbearing.replay.rrd")
 
@@ -187,15 +187,7 @@ def _prop_value(v):
         a = np.asarray(v)
         if a.ndim == 1 and a.size and a.dtype.kind in "fiub":
             return a.astype(float if a.dtype.kind == "f" else a.dtype).tolist()
-    return json.dumps(v, default=_json_default, sort_keys=True)
-
-
-def _json_default(v):
-    if isinstance(v, (np.ndarray, np.generic)):
-        return v.tolist()
-    if isinstance(v, os.PathLike):
-        return os.fspath(v)
-    return str(v)
+    return json.dumps(v, default=partial(json_default, fallback=str), sort_keys=True)
 
 
 def _read_topics(lg, topics, t_end):
@@ -396,8 +388,7 @@ class _Sink:
         """Element loads (nf, N) [N], ball azimuths (nf, N) [rad] and modal coordinates (nf, n_c) [m] of the
         flexible model at the frames: the compiled Newton solve (to 1e-6 N) for c, then the contact law with
         the raceway at u = φ(ψ_n)·c (eqs. 1–12 with eq. 9); the NumPy solver when there is no compiled model."""
-        from flexbearing.model._rigid import ball_state, kinematics
-        from flexbearing.model._ring import shapes
+        from flexbearing.model import ball_state, kinematics, shapes
 
         meas = self.measurement
         if self.fast is None:
@@ -440,7 +431,7 @@ class _Sink:
                 "write_s": self.seconds}
 
 
-class RecordingWriter(CommitOnExit):
+class RecordingWriter(AtomicWriter):
     """Write a Rerun recording (``.rrd``) of one or more replays of a strain log, atomically.
 
     Parameters
@@ -474,7 +465,7 @@ class RecordingWriter(CommitOnExit):
                  properties: dict | None = None):
         import rerun as rr
 
-        from flexbearing.model._measurement import StrainMeasurement
+        from flexbearing.model import StrainMeasurement
 
         self.path = Path(out_path)
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
@@ -512,7 +503,7 @@ class RecordingWriter(CommitOnExit):
                                      * math.cos(r.free_contact_angle) for r in rows])
         self.pitch_radius = np.array([0.5 * r.pitch_diameter for r in rows])
         self.ball_radius = np.array([0.5 * r.ball_diameter for r in rows])
-        from flexbearing.model._fe import RingGeometry
+        from flexbearing.model import RingGeometry
 
         self.surface_radius = float(RingGeometry().outer_radius)
         if self.n_gauges != self.measurement.n_gauges:
@@ -522,21 +513,19 @@ class RecordingWriter(CommitOnExit):
         self._closed = False
         self.close_s = 0.0
         self.recording_id = str(uuid.uuid4())
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".partial")
-        os.close(fd)
-        self._tmp = Path(tmp)
+        self._out = AtomicFile(self.path, None, inputs=(self.log_path,))
         try:
             self.rec = rr.RecordingStream(APP_ID, recording_id=self.recording_id, send_properties=True)
             if not self.rec.is_enabled():
                 raise ValueError(f"{self.path}: Rerun logging is disabled (RERUN=off in the environment); "
                                  "unset it to write a recording")
-            self.rec.save(self._tmp)
+            self.rec.save(self._out.tmp)
             self.rec.send_recording_name(f"{self.log_path.name}")
             if self.time_origin_ns is not None:
                 self.rec.send_recording_start_time_nanos(int(self.time_origin_ns))
             self._static_geometry()
         except BaseException:
-            self._discard()
+            self.abort()
             raise
 
     # -- set-up ------------------------------------------------------------------------------
@@ -544,8 +533,8 @@ class RecordingWriter(CommitOnExit):
         """(StrainMeasurement, FastStrainMeasurement or None) from a measurement model (or None: ours)."""
         import dataclasses
 
-        from flexbearing.estimator._fast_h import FastStrainMeasurement
-        from flexbearing.model._measurement import StrainMeasurement
+        from flexbearing.estimator import FastStrainMeasurement
+        from flexbearing.model import StrainMeasurement
 
         if measurement is None:
             if default:
@@ -626,7 +615,7 @@ class RecordingWriter(CommitOnExit):
     # -- geometry ----------------------------------------------------------------------------
     def _raceway_u(self, ring, modal):
         """Radial deformation u_r(ψ) (n_rows, nf, G) [m] of each row's raceway on the display grid (eq. 9)."""
-        from flexbearing.model._ring import shapes
+        from flexbearing.model import shapes
 
         nf = modal.shape[0]
         G = RACEWAY_POINTS
@@ -733,43 +722,31 @@ class RecordingWriter(CommitOnExit):
             return
         t0 = time.perf_counter()
         try:
-            shown = False
-            for s in self._sinks.values():
-                s.flush()
-                s._style(show_measured=s.has_strain and not shown)
-                shown |= s.has_strain
-            self._write_truth()
-            self._chart_axes()
-            self._write_properties()
-            self.rec.send_blueprint(self._blueprint(), make_active=True, make_default=True)
-            self.rec.flush()
-            self.rec.disconnect()
-            self._closed = True
-            from ._log import _usual_permissions
-
-            _usual_permissions(self._tmp)
-            os.replace(self._tmp, self.path)
-        except BaseException:
-            self._closed = False
-            self.abort()
-            raise
+            super().close()
         finally:
             self.close_s = time.perf_counter() - t0
 
+    def _finish(self) -> None:
+        """Flush the runs, write truth, chart axes, properties and blueprint, close the stream."""
+        shown = False
+        for s in self._sinks.values():
+            s.flush()
+            s._style(show_measured=s.has_strain and not shown)
+            shown |= s.has_strain
+        self._write_truth()
+        self._chart_axes()
+        self._write_properties()
+        self.rec.send_blueprint(self._blueprint(), make_active=True, make_default=True)
+        self.rec.flush()
+        self.rec.disconnect()
+
     def abort(self) -> None:
         """Discard the temporary file; any file already at the target path is left untouched."""
-        if self._closed:
-            return
-        self._closed = True
-        self._discard()
-
-    def _discard(self):
         rec = getattr(self, "rec", None)
-        if rec is not None:
+        if not self._closed and rec is not None:
             with contextlib.suppress(Exception):
                 rec.disconnect()
-        with contextlib.suppress(FileNotFoundError):
-            self._tmp.unlink()
+        super().abort()
 
     # -- truth -------------------------------------------------------------------------------
     def _t_limit(self) -> float:

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from flexbearing.model import hbu3
-from flexbearing.model import _fe
-from flexbearing.model._reference import RaceCompliance
-from flexbearing.model._strain import GaugeLayout, StrainModel
+from flexbearing.model import (
+    FESettings, FEStudy, GaugeLayout, RaceCompliance, RingGeometry, StrainModel, default_gauges, hbu3,
+    hbu3_raceways, run_fe_study)
 
+from ._atomic import AtomicFile
 from ._ringfile import FEResults, load_fe_results, save_fe_results
 
 log = logging.getLogger("flexbearing.replay.truth")
@@ -39,14 +39,14 @@ GAUGE_DZ = 1.0e-3
 BOLT_SCALES = (0.7, 1.3)
 
 
-def ring_study_settings() -> _fe.FESettings:
+def ring_study_settings() -> FESettings:
     """Settings of the ring-model study (the shipped ring model is fitted from it)."""
-    return _fe.FESettings()
+    return FESettings()
 
 
-def reference_study_settings() -> _fe.FESettings:
+def reference_study_settings() -> FESettings:
     """Settings of the reference study: finer mesh (106 k vs 79 k DOFs), direction-resolved loads."""
-    return _fe.FESettings(n_azimuth=90, n_radial=3, n_axial=22, direction_resolved=True)
+    return FESettings(n_azimuth=90, n_radial=3, n_axial=22, direction_resolved=True)
 
 
 def cache_dir() -> Path:
@@ -61,7 +61,7 @@ def _key(*objs) -> str:
     return h.hexdigest()[:16]
 
 
-def study_to_results(study: _fe.FEStudy, rows, meta: dict) -> FEResults:
+def study_to_results(study: FEStudy, rows, meta: dict) -> FEResults:
     """FE study → FE-results container (file format of docs/fe-results-format.md)."""
     ang = np.arctan2(study.race_normal[:, 1], study.race_normal[:, 0])
     return FEResults(
@@ -75,11 +75,11 @@ def study_to_results(study: _fe.FEStudy, rows, meta: dict) -> FEResults:
     )
 
 
-def run_study(geometry: _fe.RingGeometry, settings: _fe.FESettings, gauges=None, progress=None,
+def run_study(geometry: RingGeometry, settings: FESettings, gauges=None, progress=None,
               cache: bool = True, extra: dict | None = None) -> tuple[FEResults, np.ndarray | None]:
     """Run (or load from the cache) an FE study of the HBU3 ring; returns (results, strain_rz)."""
-    raceways = _fe.hbu3_raceways()
-    gauges = _fe.default_gauges(raceways) if gauges is None else np.asarray(gauges, float)
+    raceways = hbu3_raceways()
+    gauges = default_gauges(raceways) if gauges is None else np.asarray(gauges, float)
     key = _key(geometry, settings, raceways, np.round(gauges, 12).tolist())
     path = cache_dir() / f"fe-{key}.npz"
     rz_path = cache_dir() / f"fe-{key}-strain_rz.npy"
@@ -87,7 +87,7 @@ def run_study(geometry: _fe.RingGeometry, settings: _fe.FESettings, gauges=None,
         log.info("FE study from cache %s", path)
         res = load_fe_results(path)
         return res, (np.load(rz_path) if rz_path.is_file() else None)
-    study = _fe.run_fe_study(geometry, raceways, gauges, settings, progress=progress)
+    study = run_fe_study(geometry, raceways, gauges, settings, progress=progress)
     meta = {"tool": "flexbearing.model._fe", "fe_code_version": FE_CODE_VERSION, "key": key,
             "geometry": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(geometry).items()},
             "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(settings).items()},
@@ -96,15 +96,14 @@ def run_study(geometry: _fe.RingGeometry, settings: _fe.FESettings, gauges=None,
     if cache:
         save_fe_results(path, res)
         if study.strain_rz is not None:
-            tmp = rz_path.with_suffix(".tmp.npy")
-            np.save(tmp, study.strain_rz)
-            os.replace(tmp, rz_path)
+            with AtomicFile(rz_path, "wb") as f:
+                np.save(f.file, study.strain_rz)
     return res, study.strain_rz
 
 
 def ring_study(progress=None, cache=True) -> FEResults:
     """The ring-model study of the built-in geometry."""
-    return run_study(_fe.RingGeometry(), ring_study_settings(), progress=progress, cache=cache)[0]
+    return run_study(RingGeometry(), ring_study_settings(), progress=progress, cache=cache)[0]
 
 
 def estimator_strain_model(progress=None, cache=True) -> StrainModel:
@@ -113,10 +112,10 @@ def estimator_strain_model(progress=None, cache=True) -> StrainModel:
     positions, and its derivative with respect to the gauges' axial position (central difference over
     ±GAUGE_DZ, from extra gauge rows of the same FE solve) for the gauge-position states.
     ``G`` (the strain per unit load along the row's nominal contact angle) is kept for the simpler model."""
-    g = _fe.default_gauges(_fe.hbu3_raceways())
+    g = default_gauges(hbu3_raceways())
     n = g.shape[0]
     gz = np.concatenate([g, g + [0, -GAUGE_DZ], g + [0, GAUGE_DZ]])
-    res, srz = run_study(_fe.RingGeometry(), ring_study_settings(), gauges=gz, progress=progress, cache=cache)
+    res, srz = run_study(RingGeometry(), ring_study_settings(), gauges=gz, progress=progress, cache=cache)
     if srz is None:
         raise ValueError(f"{cache_dir()}: cached ring study without the direction-resolved strain; "
                          f"delete the cache to recompute it")
@@ -128,13 +127,13 @@ def estimator_strain_model(progress=None, cache=True) -> StrainModel:
 
 
 def _reference_gauges() -> np.ndarray:
-    g = _fe.default_gauges(_fe.hbu3_raceways())
+    g = default_gauges(hbu3_raceways())
     return np.concatenate([g, g + [0, -GAUGE_DZ], g + [0, GAUGE_DZ]])
 
 
 def reference_study(bolt_scale: float = 1.0, progress=None, fine: bool = True):
     """Reference study (fine mesh, direction-resolved, gauges at z and z ± 1 mm)."""
-    g = _fe.RingGeometry()
+    g = RingGeometry()
     if bolt_scale != 1.0:
         g = dataclasses.replace(g, bolt_k_radial=g.bolt_k_radial * bolt_scale,
                                 bolt_k_tangential=g.bolt_k_tangential * bolt_scale,
@@ -209,7 +208,7 @@ def default_truth_models(progress=None):
     reduced = estimator_strain_model(progress=progress)
     return TruthModels(bearing=bearing, layout=layout, race=race, strain=strain,
                        ring=default_ring_model(), reduced_strain=reduced,
-                       gauge_radius=_fe.RingGeometry().outer_radius)
+                       gauge_radius=RingGeometry().outer_radius)
 
 
 def default_layout_from(gauges: np.ndarray) -> GaugeLayout:
