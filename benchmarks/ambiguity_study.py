@@ -51,7 +51,7 @@ def holds(t, T, min_s=0.2):
 
 
 def run_one(log, cal, cfg_text, truth_csv):
-    from flexbearing.replay._replay import load_replay_config, replay
+    from flexbearing.replay import load_replay_config, replay
 
     cfg_path = log.with_suffix(".study.toml")
     cfg_path.write_text(cfg_text)
@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     ap.add_argument("--windows", type=int, nargs="+", default=[40, 20], help="ambiguity_window values")
     ap.add_argument("--nis", type=float, default=2.0, help="ambiguity_nis (0: the watch off)")
     a = ap.parse_args(argv)
-    from flexbearing.replay._calibrate import oracle_calibration, write_calibration
+    from flexbearing.replay import oracle_calibration, write_calibration
 
     d = Path(a.dir)
     d.mkdir(exist_ok=True)

@@ -20,14 +20,11 @@ N_SIG = 15
 
 
 def _measurement(M, K=None):
-    from flexbearing.model import ball_set, hbu3
-    from flexbearing.model._measurement import StrainMeasurement
-    from flexbearing.model._strain import StrainModel
-    from flexbearing.replay import _truth
-    from flexbearing.replay._ringfile import default_ring_model
+    from flexbearing.model import StrainMeasurement, StrainModel, ball_set, hbu3
+    from flexbearing.replay import default_ring_model, default_layout_from, ring_study
 
-    fe = _truth.ring_study()
-    sm = StrainModel(fe.strain_azimuth, fe.strain, _truth.default_layout_from(fe.gauges))
+    fe = ring_study()
+    sm = StrainModel(fe.strain_azimuth, fe.strain, default_layout_from(fe.gauges))
     ring = default_ring_model()
     ring = ring.truncated(0).without_uniform() if M == 0 else ring.truncated(M, K)
     return StrainMeasurement(ball_set(hbu3()), ring, sm)
@@ -67,8 +64,8 @@ def _time(fn, min_time=0.3, reps=5):
 
 
 def run(quick=False):
-    from flexbearing.estimator._fast_h import FastStrainMeasurement
-    from flexbearing.model._flexible import flexible_state
+    from flexbearing.estimator import FastStrainMeasurement
+    from flexbearing.model import flexible_state
 
     out = {"rows": []}
     d, distinct, shared = _sigma()

@@ -41,7 +41,7 @@ ROWS = (
 
 
 def _segment(log_path, n):
-    from flexbearing.replay._cli_bench import read_segment
+    from flexbearing.replay import read_segment
 
     seg = read_segment(log_path, n)
     if seg[0].shape[0] < n + 100:
@@ -52,9 +52,8 @@ def _segment(log_path, n):
 def time_row(seg, n, **overrides) -> dict:
     """Best-of-three µs per sample of the compiled step with ``BearingUKFConfig(**BENCH_UKF, M = 6,
     **overrides)``."""
-    from flexbearing.estimator._bearing_ukf import BearingUKFConfig
-    from flexbearing.replay._cli_bench import BENCH_UKF, time_fast_path
-    from flexbearing.replay._replay import ReplayConfig, build_ukf
+    from flexbearing.estimator import BearingUKFConfig
+    from flexbearing.replay import BENCH_UKF, ReplayConfig, build_ukf, time_fast_path
 
     z, v, w, dt, fs = seg
     ukf = build_ukf(ReplayConfig(ukf=BearingUKFConfig(**{"shapes": 6, **BENCH_UKF, **overrides})))

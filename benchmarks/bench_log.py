@@ -18,7 +18,7 @@ import time
 import numpy as np
 from mcap.reader import make_reader
 
-from flexbearing.replay._log import Gauge, LogMetadata, StrainLogWriter, open_log
+from flexbearing.replay import Gauge, LogMetadata, StrainLogWriter, open_log
 
 
 def _best(fn, repeat: int) -> float:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 
 def main():
-    from flexbearing.replay._cli_bench import hour_replay
+    from flexbearing.replay import hour_replay
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--hours", type=float, default=1.0)

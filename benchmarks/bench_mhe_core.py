@@ -18,7 +18,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from flexbearing.estimator._mhe import MHESettings, run_mhe
+from flexbearing.estimator import MHESettings, run_mhe
 
 N_X, N_Z, Z_BALLS, DT = 5, 8, 15, 5e-4
 

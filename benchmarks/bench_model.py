@@ -76,8 +76,8 @@ def run() -> list[dict]:
     rows.append({"case": "inverse solve (Newton)", "batch": 1000,
                  "per_s": _rate(lambda: solve_rigid(balls, F), 1000, min_time=1.0)})
     # Flexible model (eqs. 9, 13-19) with the shipped HBU3 ring model
-    from flexbearing.model._flexible import flexible_state, solve_flexible
-    from flexbearing.replay._ringfile import default_ring_model
+    from flexbearing.model import flexible_state, solve_flexible
+    from flexbearing.replay import default_ring_model
 
     ring = default_ring_model()
     d_mid = solve_rigid(balls, F1).displacement
@@ -96,12 +96,11 @@ def run() -> list[dict]:
     rows.append({"case": "flexible inverse M=6 (coupled Newton)", "batch": 1,
                  "per_s": _rate(lambda: solve_flexible(balls, rm, F1), 1)})
     # Strain observation model (tabulated FE influence, 8 gauges) and the full measurement function
-    from flexbearing.model._measurement import StrainMeasurement
-    from flexbearing.model._strain import StrainModel
-    from flexbearing.replay import _truth
+    from flexbearing.model import StrainMeasurement, StrainModel
+    from flexbearing.replay import default_layout_from, ring_study
 
-    fe = _truth.ring_study()
-    sm = StrainModel(fe.strain_azimuth, fe.strain, _truth.default_layout_from(fe.gauges))
+    fe = ring_study()
+    sm = StrainModel(fe.strain_azimuth, fe.strain, default_layout_from(fe.gauges))
     st = ball_state(balls, d_mid)
     meas = StrainMeasurement(balls, rm, sm)
     for n in (1, 15, 1000):
@@ -117,10 +116,10 @@ def run() -> list[dict]:
 
 def fe_timing() -> list[dict]:
     """One uncached run of the default FE study (the ring-model study)."""
-    from flexbearing.replay import _truth
+    from flexbearing.replay import ring_study
 
     t0 = time.perf_counter()
-    res = _truth.ring_study(cache=False)
+    res = ring_study(cache=False)
     return [{"case": f"FE study, default mesh ({res.meta['n_dofs']} DOFs)", "batch": 1,
              "per_s": 1.0 / (time.perf_counter() - t0)}]
 

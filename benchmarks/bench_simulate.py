@@ -3,7 +3,7 @@
 For every scenario, simulates a short log (default 1 s; ``steps`` is scaled to 6 s so its ramps keep their
 100 ms) and writes it to a temporary MCAP file; prints nodes, truth solves, wall time, output samples per
 second and the multiple of real time, plus the phase-grid error against the direct solve for one case.
-Uses ``flexbearing.replay._truth.default_truth_models()`` (the FE bundle) when it exists, else the
+Uses ``flexbearing.replay.default_truth_models()`` (the FE bundle) when it exists, else the
 closed-form test bundle of ``tests/replay/conftest.py``.
 
     python benchmarks/bench_simulate.py [--duration 1] [--scenario NAME ...] [--reduced] [--no-check]
@@ -18,12 +18,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from flexbearing.replay._simulate import SCENARIOS, shortcut_error, simulate
+from flexbearing.replay import SCENARIOS, shortcut_error, simulate
 
 
 def _bundle():
     try:
-        from flexbearing.replay._truth import default_truth_models
+        from flexbearing.replay import default_truth_models
         return default_truth_models(), "FE (replay/_truth.py)"
     except ImportError:
         path = Path(__file__).resolve().parents[1] / "tests" / "replay" / "conftest.py"

@@ -18,7 +18,7 @@ import time
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from flexbearing.estimator._ukf import UKF, UKFSettings, sigma_weights, weighted_mean, wrap_residual
+from flexbearing.estimator import UKF, UKFSettings, sigma_weights, weighted_mean, wrap_residual
 
 N_X, N_Z, Z_BALLS, DT = 7, 8, 15, 5e-4
 T_CAGE = 2 * math.pi / Z_BALLS

@@ -35,9 +35,9 @@ def main():
     d = Path(a.dir)
     d.mkdir(exist_ok=True)
 
-    from flexbearing.replay._calibrate import oracle_calibration, write_calibration
-    from flexbearing.replay._simulate import DeviationSpec, SensorSpec, SimSettings, simulate
-    from flexbearing.replay._truth import default_truth_models
+    from flexbearing.replay import (
+        DeviationSpec, SensorSpec, SimSettings, default_truth_models, oracle_calibration, simulate,
+        write_calibration)
 
     tm = None
     noise = SensorSpec.noise_only()

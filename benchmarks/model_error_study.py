@@ -33,14 +33,14 @@ SETTLE_S = 0.15
 
 
 def _oracle(log, out, shapes):
-    from flexbearing.replay._calibrate import oracle_calibration, write_calibration
+    from flexbearing.replay import oracle_calibration, write_calibration
 
     write_calibration(oracle_calibration(log, shapes=shapes), out, {"source": "simulator truth record (oracle)"})
 
 
 def _errors(log, cal, work, shapes):
     """(errors (K, 5), filter σ (K, 5)) after the burn-in of one replay with the oracle calibration."""
-    from flexbearing.replay._log import open_log
+    from flexbearing.replay import open_log
 
     cfg = work / "zero.toml"
     cfg.write_text("[replay]\nmodel_error_loads = [0.0, 0.0, 0.0, 0.0, 0.0]\n")
@@ -79,8 +79,7 @@ def main():
     d = Path(a.dir)
     d.mkdir(exist_ok=True)
 
-    from flexbearing.replay._simulate import simulate
-    from flexbearing.replay._truth import default_truth_models
+    from flexbearing.replay import default_truth_models, simulate
 
     tm = None
     errs, sigs = [], []

@@ -10,13 +10,47 @@
 * :mod:`._casadi_model`: the flexible bearing and strain model in CasADi (forward model, exact inverse by
   rootfinder); :mod:`._tangent`: its exact tangent at given loads (compiled).
 * :mod:`._bearing_mhe`: the bearing MHE (loads and gauge offsets over a window; cage phases from the UKF).
+* :mod:`._tracking`: :class:`BearingTracker` and :class:`MHETracker` run the bearing UKF / MHE over a
+  log's blocks (acquisition, re-acquisition after a data gap, restart of a lost filter).
+* :mod:`._calibration`: gauge (gain, place) and preload calibration from a run with known loads.
+
+This ``__init__`` is the package's entry point: other packages, tests and docs import from
+``flexbearing.estimator``, never from its private modules.
 """
 
 from ._bearing_mhe import BearingMHE, BearingMHEConfig, MHEChunkResult
 from ._bearing_ukf import BearingUKF, BearingUKFConfig, BlockResult, StateLayout, run_filterpy_reference
+from ._calibration import CalibrationData, CalibrationPrior, GaugeCalibration, fit_calibration
 from ._casadi_model import CasadiBearingModel
-from ._mhe import MHE, MHEEstimate, MHERun, MHESettings, run_mhe
-from ._ukf import UKF, FilterRun, UKFSettings, predict, run_filterpy, run_ukf, update
+from ._fast_h import FastStrainMeasurement
+from ._mhe import MHE, MHEEstimate, MHERun, MHESettings, run_mhe, whitening
+from ._tangent import tangent_batch
+from ._tracking import BearingTracker, MHETracker, TrackedBlock, TrackerStats
+from ._ukf import (
+    UKF,
+    FilterRun,
+    UKFSettings,
+    predict,
+    run_filterpy,
+    run_ukf,
+    sigma_points,
+    sigma_weights,
+    update,
+    weighted_mean,
+    wrap_residual,
+)
 
-__all__ = ["BearingMHE", "BearingMHEConfig", "MHEChunkResult", "CasadiBearingModel", "BearingUKF", "BearingUKFConfig", "BlockResult", "StateLayout", "run_filterpy_reference", "MHE", "MHEEstimate", "MHERun", "MHESettings", "run_mhe", "UKF", "FilterRun", "UKFSettings",
-           "predict", "run_filterpy", "run_ukf", "update"]
+__all__ = [
+    # generic UKF and MHE
+    "UKF", "FilterRun", "UKFSettings", "predict", "run_filterpy", "run_ukf", "sigma_points", "sigma_weights",
+    "update", "weighted_mean", "wrap_residual",
+    "MHE", "MHEEstimate", "MHERun", "MHESettings", "run_mhe", "whitening",
+    # the bearing estimators and their compiled models
+    "BearingUKF", "BearingUKFConfig", "BlockResult", "StateLayout", "run_filterpy_reference",
+    "BearingMHE", "BearingMHEConfig", "MHEChunkResult",
+    "CasadiBearingModel", "FastStrainMeasurement", "tangent_batch",
+    # trackers over a log's blocks: acquisition, re-acquisition after gaps, restarts
+    "BearingTracker", "MHETracker", "TrackedBlock", "TrackerStats",
+    # gauge and preload calibration
+    "CalibrationData", "CalibrationPrior", "GaugeCalibration", "fit_calibration",
+]

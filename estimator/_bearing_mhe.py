@@ -336,6 +336,13 @@ class BearingMHE:
         self._P_prev = P0.copy()
         self._U_prev = None
 
+    def positions(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The gauge-position states' estimate and 1σ (G,) [m] after the last sample, or None without them
+        (constants of the mounting: a restart keeps them)."""
+        if not self.position_states or getattr(self, "_F_prev", None) is None:
+            return None
+        return self._F_prev[self._iz].copy(), np.sqrt(np.maximum(np.diag(self._P_prev)[self._iz], 0.0))
+
     def run(self, y, mask, cage, delta_guess, dt, bias=None, fallback=None) -> MHEChunkResult:
         """Process n samples: strains ``y`` (n, G) [m/m] (NaN or ``mask`` False: masked), per-row cage phases
         ``cage`` (n, n_rows) [rad], a displacement guess ``delta_guess`` (n, 5) (the UKF's; starts the

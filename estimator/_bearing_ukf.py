@@ -85,8 +85,7 @@ from typing import NamedTuple
 import numba as nb
 import numpy as np
 
-from flexbearing.model._kinematics import nominal_cage_ratio
-from flexbearing.model._measurement import StrainMeasurement
+from flexbearing.model import StrainMeasurement, nominal_cage_ratio
 
 from ._table import TomlTable
 from ._fast_h import (FastStrainMeasurement, _geometry, _geometry_arrays, _inverse_solve, _lu_factor,
@@ -1000,6 +999,30 @@ def _window_model(cages, Fs, cw, tol, max_iter, consts, row, coef, M, m0, K, sco
     return out
 
 
+#: Positions in :attr:`BearingUKF.counters` (the compiled step adds to them by position).
+C_SQRT_FALLBACK, C_UNCONVERGED, C_CHORD_FALLBACK, C_MANEUVER, C_MEAN_STEPS, C_SIGMA_STEPS, C_AMB_CHECKS, \
+    C_AMB_SWITCHES = range(8)
+
+
+class UKFCounters(NamedTuple):
+    """What the bearing UKF counted since construction (or the last :meth:`BearingUKF.reset_counters`)."""
+
+    #: Covariance square roots that needed the eigenvalue fallback (not positive definite).
+    sqrt_fallbacks: int
+    #: Flexible inverse solves that did not converge within ``max_iter``.
+    unconverged: int
+    #: Chord iterations that fell back to Newton.
+    chord_fallbacks: int
+    #: Samples with the maneuver boost of the load process noise.
+    maneuver_samples: int
+    #: Solver steps of the mean's flexible solves, and of the sigma points' (all samples).
+    mean_steps: int
+    sigma_point_steps: int
+    #: Load-sign ambiguity checks, and those that switched the loads.
+    ambiguity_checks: int
+    ambiguity_switches: int
+
+
 class BearingUKF:
     """The bearing UKF over blocks of strain samples (module docstring: model and equations).
 
@@ -1062,6 +1085,15 @@ class BearingUKF:
         self._amb_dt = math.inf
         #: Consecutive per-gauge rejections so far, per gauge (carried across blocks).
         self.rej_run = np.zeros(self.n_gauges, dtype=np.int64)
+
+    @property
+    def stats(self) -> UKFCounters:
+        """:attr:`counters` by name."""
+        return UKFCounters(*(int(v) for v in self.counters))
+
+    def reset_counters(self) -> None:
+        """Zero :attr:`counters`."""
+        self.counters[:] = 0
 
     # -- state ------------------------------------------------------------------------------------
     def _per_state(self, cage, loads, bias, gain, position, ratio) -> np.ndarray:
@@ -1155,12 +1187,12 @@ class BearingUKF:
                 cfg.ambiguity_nis, self._amb_buf, self._amb_st)
             st = self._amb_st
             if st[3]:
-                cnt[6] += 1
+                cnt[C_AMB_CHECKS] += 1
                 if st[4]:  # the NIS was normal since the last check: a new episode
                     st[5] = 0
                 if self.resolve_ambiguity(x, P, cw, *self._check_window(z, valid, o_x, k0, k1,
                                                                          self._amb_buf.size)):
-                    cnt[7] += 1
+                    cnt[C_AMB_SWITCHES] += 1
                     st[5] = 0
                     log.info("load ambiguity: NIS per dof %.1f over the last %d updates; switched to loads %s",
                              float(self._amb_buf.mean()), self._amb_buf.size, np.round(x[self.layout.loads], 1))
@@ -1178,7 +1210,8 @@ class BearingUKF:
             self._amb_hist = tuple(a.copy() for a in self._check_window(z, valid, o_x, 0, Kk, self._amb_buf.size))
         self.counters += cnt
         return BlockResult(o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
-                           int(cnt[0]), int(cnt[1]), int(cnt[2]), int(cnt[3]))
+                           int(cnt[C_SQRT_FALLBACK]), int(cnt[C_UNCONVERGED]), int(cnt[C_CHORD_FALLBACK]),
+                           int(cnt[C_MANEUVER]))
 
     def _check_window(self, z, valid, o_x, k0, k1, L):
         """The last ``L`` samples up to ``k1`` of this block for a check: (z, valid, cage), from ``k0`` on (the

@@ -43,10 +43,7 @@ from typing import Callable
 
 import numpy as np
 
-from flexbearing.model import BallSet, Bearing, ball_set
-from flexbearing.model._flexible import solve_flexible
-from flexbearing.model._ring import RingModel
-from flexbearing.model._strain import StrainModel
+from flexbearing.model import BallSet, Bearing, RingModel, StrainModel, ball_set, solve_flexible
 
 log = logging.getLogger("flexbearing.calibrate")
 

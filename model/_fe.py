@@ -628,7 +628,7 @@ def _build_mesh(grid: _Grid, order: int):
 # --------------------------------------------------------------------------
 
 
-def _elasticity_matrix(sb, lam, mu, chunk=400):
+def elasticity_matrix(sb, lam, mu, chunk=400):
     """Vectorised 3D isotropic stiffness on scalar basis ``sb``.
 
     Vector DOF numbering ``3 * s + i`` (s scalar DOF, i Cartesian component).
@@ -699,7 +699,7 @@ class RingModel:
         self.doflocs = self.scalar_basis.doflocs      # (3, n_scalar) [m]
         t1 = time.perf_counter()
         lam, mu = lame_parameters(g.youngs_modulus, g.poisson_ratio)
-        K = _elasticity_matrix(self.scalar_basis, lam, mu)
+        K = elasticity_matrix(self.scalar_basis, lam, mu)
         self.K_spring = self._assemble_springs()
         self.K = (K + self.K_spring).tocsc()
         t2 = time.perf_counter()

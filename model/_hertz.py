@@ -28,8 +28,6 @@ from __future__ import annotations
 from typing import Literal, NamedTuple
 
 import numpy as np
-from scipy.optimize import brentq
-from scipy.special import ellipe, ellipk
 
 HertzMethod = Literal["exact", "hamrock-brewe"]
 
@@ -81,6 +79,8 @@ def curvature(D: float, f: float, gamma: float, inner: bool) -> tuple[float, flo
 
 
 def _f_of_kappa(kappa: float) -> float:
+    from scipy.special import ellipe, ellipk  # on first use, as scipy.optimize below
+
     m = 1.0 - 1.0 / kappa**2
     E = ellipe(m)
     return ((kappa**2 + 1.0) * E - 2.0 * ellipk(m)) / ((kappa**2 - 1.0) * E)
@@ -110,6 +110,9 @@ def contact(
     sum_rho, f_rho = curvature(D, f, gamma, inner)
     eta = (1.0 - nu_ball**2) / E_ball + (1.0 - nu_race**2) / E_race
     if method == "exact":
+        from scipy.optimize import brentq  # on first use: scipy.optimize costs the command line ~1 s
+        from scipy.special import ellipe, ellipk
+
         kappa = brentq(lambda k: _f_of_kappa(k) - f_rho, 1.0 + 1e-9, 1e4, xtol=1e-14, rtol=1e-14)
         m = 1.0 - 1.0 / kappa**2
         Em, Km = float(ellipe(m)), float(ellipk(m))

@@ -169,7 +169,7 @@ def crlb_from_fisher(info, units=LOAD_UNITS) -> np.ndarray:
     return np.sqrt(var) * np.asarray(units, float)
 
 
-def analyse(jac, stiffness, *, noise: float = DEFAULT_NOISE, sample_rate: float = SAMPLE_RATE,
+def analyse_observability(jac, stiffness, *, noise: float = DEFAULT_NOISE, sample_rate: float = SAMPLE_RATE,
             rtol: float = DEFAULT_RTOL, units=DELTA_UNITS) -> Observability:
     """Observability from the Jacobians ``jac`` (n, n_gauges, 5) of one ball-pass period's n samples and
     the stiffness ``stiffness`` ((n,) or broadcast, 5, 5) at the same states."""
@@ -229,7 +229,7 @@ def observability(measurement, loads, *, speed_rpm: float = 1000.0, n_phases: in
     delta = sol.displacement
     _, K = flexible_stiffness(balls, ring, delta, cage)
     J = measurement.jacobian(delta, theta)  # (n,) cage angles: one angle for all rows
-    return analyse(J, K, noise=noise, sample_rate=sample_rate, rtol=rtol, units=units)
+    return analyse_observability(J, K, noise=noise, sample_rate=sample_rate, rtol=rtol, units=units)
 
 
 #: Amplitude of the sign test for a load that is zero at the operating point [N, N, N, N m, N m].
@@ -370,7 +370,7 @@ def sign_separation(measurement, loads, amplitudes=None, *, speed_rpm: float = 1
 
 __all__ = [
     "DEFAULT_NOISE", "DEFAULT_RTOL", "DEFAULT_SIGN_AMPLITUDE", "DELTA_UNITS", "LOAD_UNITS", "Observability",
-    "SAMPLE_RATE", "SIGN_CHI2", "SignSeparation", "analyse", "cage_phases", "crlb_from_fisher",
+    "SAMPLE_RATE", "SIGN_CHI2", "SignSeparation", "analyse_observability", "cage_phases", "crlb_from_fisher",
     "fisher_information", "load_fisher", "observability", "phases_per_ball_pass", "pitch_units",
     "sign_separation", "spectrum",
 ]

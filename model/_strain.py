@@ -11,7 +11,7 @@ already contain the ring deformation that each element load causes, so the ring'
 here only through the element loads Q_n of the flexible model (eqs. 9, 13–19), not a second time.
 
 Reduced form for the filter: the influence functions tabulated on a uniform azimuth grid (1° by
-default) and interpolated periodic-cubic (Catmull–Rom); :func:`interpolation_error` reports its accuracy
+default) and interpolated periodic-cubic (Catmull–Rom); :func:`strain_interpolation_error` reports its accuracy
 against the FE values by interpolating from a grid half as fine. The direction-resolved variant
 (separate influence of the radial and axial load components, used by the reference truth) has
 ``G_rz (n_rows, N_S, 2, n_gauges)``: ε_g = Σ_n G_r Q_r,n + G_z Q_z,n.
@@ -213,13 +213,13 @@ class StrainModel:
         return StrainModel(self.azimuth, G, self.layout, Grz, meta, Gdz)
 
     def coarsened(self) -> "StrainModel":
-        """Every second grid point (for :func:`interpolation_error`)."""
+        """Every second grid point (for :func:`strain_interpolation_error`)."""
         G_rz = None if self.G_rz is None else self.G_rz[:, ::2]
         dz = None if self.G_rz_dz is None else self.G_rz_dz[:, ::2]
         return StrainModel(self.azimuth[::2], self.G[:, ::2], self.layout, G_rz, dict(self.meta), dz)
 
 
-def interpolation_error(model: StrainModel) -> float:
+def strain_interpolation_error(model: StrainModel) -> float:
     """Max error of the cubic interpolation from a grid half as fine, at the skipped FE points,
     relative to the peak |G| (the reduced model's accuracy against the FE)."""
     coarse = model.coarsened()

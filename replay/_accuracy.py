@@ -23,9 +23,8 @@ import csv
 import os
 
 import numpy as np
-from scipy.stats import chi2
 
-__all__ = ["FULL_SCALE", "LOAD_NAMES", "CsvColumnError", "accuracy_from_csv", "anees",
+__all__ = ["FULL_SCALE", "LOAD_NAMES", "CsvColumnError", "LoadAccuracy", "TruthStream", "accuracy_from_csv", "anees",
            "anees_band", "load_accuracy", "nees", "nis_stats", "truth_at", "whiteness"]
 
 #: Load components, in the order of every (n, 5) load array.
@@ -110,6 +109,141 @@ def truth_at(t_truth, truth, t) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Accuracy
 # --------------------------------------------------------------------------------------------
+class LoadAccuracy:
+    """Streaming error statistics of the five loads: the one scorer of replays, comparisons and files.
+
+    :meth:`add` takes chunks of (estimate, 1σ, truth) samples in any split; :meth:`result` gives the same
+    dict as :func:`load_accuracy` of the concatenation (the truth's spread merged by Chan, Golub and
+    LeVeque's pairwise update, so a long log loses no digits to the sums of squares). :meth:`merge` pools
+    accumulators (several logs).
+    """
+
+    def __init__(self, k: int = 5):
+        self.k = k
+        self.n = np.zeros(k, dtype=np.int64)
+        self.sum_e = np.zeros(k)
+        self.sum_ee = np.zeros(k)
+        self.max_abs = np.zeros(k)
+        self.cov_hits = np.zeros(k, dtype=np.int64)
+        self.cov_n = np.zeros(k, dtype=np.int64)
+        self.t_mean = np.zeros(k)
+        self.t_m2 = np.zeros(k)
+        self.t_min = np.full(k, np.inf)
+        self.t_max = np.full(k, -np.inf)
+
+    def add(self, est, sigma, truth) -> None:
+        """Add (m, k) estimates, their (m, k) 1σ (or None) and the (m, k) truth at the same times; samples
+        whose estimate or truth is not finite are left out, per load."""
+        est = np.asarray(est, dtype=np.float64)
+        truth = np.asarray(truth, dtype=np.float64)
+        if est.ndim != 2 or est.shape[1] != self.k or truth.shape != est.shape:
+            raise ValueError(f"est and truth must have shape (m, {self.k}), got {est.shape} and {truth.shape}")
+        if sigma is not None:
+            sigma = np.asarray(sigma, dtype=np.float64)
+            if sigma.shape != est.shape:
+                raise ValueError(f"sigma must have shape {est.shape}, got {sigma.shape}")
+        for i in range(self.k):
+            keep = np.isfinite(est[:, i]) & np.isfinite(truth[:, i])
+            m = int(keep.sum())
+            if m == 0:
+                continue
+            y = truth[keep, i]
+            e = est[keep, i] - y
+            self.sum_e[i] += float(np.sum(e))
+            self.sum_ee[i] += float(np.sum(e * e))
+            self.max_abs[i] = max(self.max_abs[i], float(np.max(np.abs(e))))
+            if sigma is not None:
+                s = sigma[keep, i]
+                fin = np.isfinite(s)
+                self.cov_n[i] += int(fin.sum())
+                self.cov_hits[i] += int(np.sum(np.abs(e[fin]) <= 2.0 * s[fin]))
+            mean_b = float(np.mean(y))
+            m2_b = float(np.sum((y - mean_b) ** 2))
+            self._merge_truth(i, m, mean_b, m2_b)
+            self.t_min[i] = min(self.t_min[i], float(np.min(y)))
+            self.t_max[i] = max(self.t_max[i], float(np.max(y)))
+
+    def _merge_truth(self, i, m, mean_b, m2_b):
+        n_a = int(self.n[i])
+        n = n_a + m
+        d = mean_b - self.t_mean[i]
+        self.t_mean[i] += d * m / n
+        self.t_m2[i] += m2_b + d * d * n_a * m / n
+        self.n[i] = n
+
+    def merge(self, other: "LoadAccuracy") -> None:
+        """Pool ``other`` into this accumulator (as if its samples had been added here)."""
+        for i in range(self.k):
+            m = int(other.n[i])
+            if m == 0:
+                continue
+            self.sum_e[i] += other.sum_e[i]
+            self.sum_ee[i] += other.sum_ee[i]
+            self.max_abs[i] = max(self.max_abs[i], other.max_abs[i])
+            self.cov_n[i] += other.cov_n[i]
+            self.cov_hits[i] += other.cov_hits[i]
+            self._merge_truth(i, m, float(other.t_mean[i]), float(other.t_m2[i]))
+            self.t_min[i] = min(self.t_min[i], other.t_min[i])
+            self.t_max[i] = max(self.t_max[i], other.t_max[i])
+
+    def result(self) -> dict:
+        """The statistics per load (:func:`load_accuracy` says which)."""
+        out = {}
+        for i, name in enumerate(LOAD_NAMES[:self.k]):
+            k = int(self.n[i])
+            if k == 0:
+                out[name] = {"rmse": None, "nrmse": None, "bias": None, "max_abs": None,
+                             "coverage_2sigma": None, "truth_std": None, "truth_range": None,
+                             "varies": False, "n": 0}
+                continue
+            rmse = float(np.sqrt(self.sum_ee[i] / k))
+            std = float(np.sqrt(max(self.t_m2[i], 0.0) / k))
+            rng = float(self.t_max[i] - self.t_min[i])
+            out[name] = {
+                "rmse": _f(rmse),
+                "nrmse": _f(rmse / std) if std >= CONSTANT_TRUTH * FULL_SCALE[i] else None,
+                "bias": _f(self.sum_e[i] / k),
+                "max_abs": _f(self.max_abs[i]),
+                "coverage_2sigma": float(self.cov_hits[i] / self.cov_n[i]) if self.cov_n[i] else None,
+                "truth_std": _f(std),
+                "truth_range": _f(rng),
+                "varies": bool(rng > VARIES * FULL_SCALE[i]),
+                "n": k,
+            }
+        return out
+
+
+class TruthStream:
+    """A truth topic put on the estimate's time grid block by block (:func:`truth_at` on a bounded buffer).
+
+    ``blocks``: an iterator of ``(t (m,), values (m, k))`` in time order (a log's truth topic).
+    """
+
+    def __init__(self, blocks, k: int):
+        self._it = iter(blocks)
+        self._t = np.empty(0)
+        self._v = np.empty((0, k))
+        self._done = False
+
+    def at(self, t) -> np.ndarray:
+        """The truth (n, k) at the times ``t`` (n,), increasing and later than the previous call's."""
+        t = np.asarray(t, dtype=np.float64)
+        if t.size == 0:
+            return np.empty((0, self._v.shape[1]))
+        while not self._done and (self._t.size == 0 or self._t[-1] <= t[-1]):
+            try:
+                bt, bv = next(self._it)
+            except StopIteration:
+                self._done = True
+                break
+            self._t = np.r_[self._t, np.asarray(bt, float)]
+            self._v = np.vstack([self._v, np.asarray(bv, float).reshape(len(bt), -1)])
+        out = truth_at(self._t, self._v, t)
+        j = max(int(np.searchsorted(self._t, t[-1])) - 2, 0)  # keep the neighbours of the last time
+        self._t, self._v = self._t[j:], self._v[j:]
+        return out
+
+
 def load_accuracy(t, est, sigma, truth, burn_in_s: float) -> dict:
     """Error statistics of estimated loads against the truth, per load, after a burn-in.
 
@@ -152,38 +286,9 @@ def load_accuracy(t, est, sigma, truth, burn_in_s: float) -> dict:
         if sigma.shape != (n, 5):
             raise ValueError(f"sigma must have shape ({n}, 5), got {sigma.shape}")
     after = t >= (t[0] + float(burn_in_s)) if n else np.zeros(0, bool)
-    out = {}
-    for i, name in enumerate(LOAD_NAMES):
-        keep = after & np.isfinite(est[:, i]) & np.isfinite(truth[:, i])
-        e = est[keep, i] - truth[keep, i]
-        y = truth[keep, i]
-        k = int(keep.sum())
-        if k == 0:
-            out[name] = {"rmse": None, "nrmse": None, "bias": None, "max_abs": None,
-                         "coverage_2sigma": None, "truth_std": None, "truth_range": None,
-                         "varies": False, "n": 0}
-            continue
-        rmse = float(np.sqrt(np.mean(e * e)))
-        std = float(np.std(y))
-        rng = float(np.max(y) - np.min(y))
-        cov = None
-        if sigma is not None:
-            s = sigma[keep, i]
-            fin = np.isfinite(s)
-            if fin.any():
-                cov = float(np.mean(np.abs(e[fin]) <= 2.0 * s[fin]))
-        out[name] = {
-            "rmse": _f(rmse),
-            "nrmse": _f(rmse / std) if std >= CONSTANT_TRUTH * FULL_SCALE[i] else None,
-            "bias": _f(np.mean(e)),
-            "max_abs": _f(np.max(np.abs(e))),
-            "coverage_2sigma": cov,
-            "truth_std": _f(std),
-            "truth_range": _f(rng),
-            "varies": bool(rng > VARIES * FULL_SCALE[i]),
-            "n": k,
-        }
-    return out
+    acc = LoadAccuracy()
+    acc.add(est[after], None if sigma is None else sigma[after], truth[after])
+    return acc.result()
 
 
 # --------------------------------------------------------------------------------------------
@@ -230,6 +335,8 @@ def anees_band(n_states: int, n_runs: int, p: float = 0.95) -> list[float]:
     ``chi2.ppf([(1 − p)/2, (1 + p)/2], n_runs n_states) / n_runs``; 5 states, 50 runs:
     [4.16, 5.91].
     """
+    from scipy.stats import chi2
+
     dof = int(n_states) * int(n_runs)
     lo, hi = chi2.ppf([(1.0 - p) / 2.0, (1.0 + p) / 2.0], dof) / int(n_runs)
     return [float(lo), float(hi)]
@@ -264,6 +371,8 @@ def nis_stats(nis, dof) -> dict:
     if not v.size:
         return {"anis": None, "anis_per_dof": None, "pooled_per_dof": None, "n": 0,
                 "fraction_outside_95": None, "band_mean_95": None}
+    from scipy.stats import chi2  # on first use: scipy.stats costs the command line ~1 s
+
     lo, hi = chi2.ppf(0.025, d), chi2.ppf(0.975, d)
     total = float(d.sum())
     band = chi2.ppf([0.025, 0.975], total) / total

@@ -15,70 +15,62 @@ from __future__ import annotations
 
 import json
 import logging
-import math
-import numbers
 import time
 from pathlib import Path
 
 import numpy as np
 
-from flexbearing.estimator._calibration import (CalibrationData, CalibrationPrior, GaugeCalibration,
-                                                fit_calibration)
+from flexbearing.estimator import CalibrationData, CalibrationPrior, GaugeCalibration, fit_calibration
 
-from ._ringfile import _atomic_write
+from ._calfile import calibration_from_table, read_calibration, write_calibration
 
 log = logging.getLogger("flexbearing.calibrate")
 
-__all__ = ["calibrate", "read_calibration", "write_calibration"]
+__all__ = ["calibrate", "calibrate_bearing", "calibration_from_table", "oracle_calibration", "read_calibration",
+           "write_calibration"]
 
 
 def _gather(path: Path, config, ukf, stride: int, skip_s: float | None, progress=None):
+    """The calibration samples of one log: every ``stride``-th sample the filter neither gated nor flagged, after
+    ``skip_s`` (default: the replay's burn-in), with the known loads the estimation stream carries."""
     from ._log import open_log
-    from ._replay import replay
+    from ._pipeline import EstimateStream
 
     with open_log(path, recover=config.recover) as lg:
-        topics = {t.name for t in lg.topics}
-        if "/truth/loads" not in topics:
+        if "/truth/loads" not in {t.name for t in lg.topics}:
             raise ValueError(f"{path}: no /truth/loads topic: calibration needs the applied loads (the rig's "
                              f"load cells, or a simulated log's truth) on /truth/loads")
-        tl = lg.read_topic("/truth/loads")
-    if tl.t.size < 2:
-        raise ValueError(f"{path}: /truth/loads has {tl.t.size} samples; at least 2 are needed")
-    F_t = np.column_stack([tl.data[k] for k in ("fx", "fy", "fz", "mx", "my")])
-    keep = {"t": [], "cage": [], "strain": [], "valid": []}
-    counter = [0]
-
-    def sink(ch):
+    keep = {"t": [], "F": [], "cage": [], "strain": [], "valid": []}
+    counter = 0
+    stream = EstimateStream(path, config, ukf=ukf, progress=progress)
+    for ch in stream:
         n = ch.t.size
-        idx = np.arange(n)
-        sel = ((counter[0] + idx) % stride == 0) & ~ch.gated & ~ch.failed
-        counter[0] += n
+        sel = ((counter + np.arange(n)) % stride == 0) & ~ch.gated & ~ch.failed
+        counter += n
         if not sel.any():
-            return
+            continue
         keep["t"].append(ch.t[sel])
+        keep["F"].append(ch.truth[sel])
         keep["cage"].append(ch.cage[sel])
-        s = ch.strain[sel] if ch.strain is not None else np.full((int(sel.sum()), ch.used.shape[1]), np.nan)
+        s = ch.strain[sel]
         keep["strain"].append(s)
         keep["valid"].append(~ch.invalid[sel] & ~ch.rejected[sel] & np.isfinite(s))
-
-    res = replay(path, config, ukf=ukf, callbacks=(sink,), progress=progress)
+    res = stream.summary
     if not keep["t"]:
         raise ValueError(f"{path}: no usable samples (every sample gated or the log too short)")
-    t = np.concatenate(keep["t"])
-    skip = res["burn_in_s"] if skip_s is None else float(skip_s)
-    use = t >= skip
+    out = {k: np.concatenate(v) for k, v in keep.items()}
+    skip = (stream.burn_end if stream.burn_end is not None else -np.inf) if skip_s is None else float(skip_s)
+    use = out["t"] >= skip
     if use.sum() < 50:
-        raise ValueError(f"{path}: only {int(use.sum())} samples after {skip:.3f} s with stride {stride}; "
+        raise ValueError(f"{path}: only {int(use.sum())} samples after {max(skip, 0.0):.3f} s with stride {stride}; "
                          f"use a longer calibration run or a smaller --stride")
-    t = t[use]
-    # the known loads at the strain samples (linear interpolation; the rig's load cells may be slower)
-    lo, hi = tl.t[0], tl.t[-1]
-    inside = (t >= lo - 1e-9) & (t <= hi + 1e-9)
-    if not inside.all():
-        log.warning("%s: %d samples outside the /truth/loads time range dropped", path, int((~inside).sum()))
-    F = np.column_stack([np.interp(t, tl.t, F_t[:, k]) for k in range(5)])
-    out = {k: np.concatenate(v)[use][inside] for k, v in keep.items() if k != "t"}
-    return t[inside], F[inside], out, res
+    # the known loads at the strain samples (truth_at: the sample itself on a common grid, else linear
+    # interpolation; the rig's load cells may be slower); NaN outside their time range or in their gaps
+    known = use & np.all(np.isfinite(out["F"]), axis=1)
+    if (use & ~known).any():
+        log.warning("%s: %d samples without /truth/loads at their time dropped", path, int((use & ~known).sum()))
+    out = {k: v[known] for k, v in out.items()}
+    return out.pop("t"), out.pop("F"), out, res
 
 
 def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = None,
@@ -90,12 +82,10 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
     """
     import dataclasses
 
-    from flexbearing.model import hbu3
+    from flexbearing.estimator import BearingUKFConfig
+    from flexbearing.model import RingGeometry, hbu3
 
-    from ._replay import ReplayConfig
-
-    from flexbearing.estimator._bearing_ukf import BearingUKFConfig
-    from flexbearing.model import _fe
+    from ._replay import ReplayConfig, build_ukf
 
     if stride < 1:
         raise ValueError(f"--stride must be >= 1, got {stride}")
@@ -108,7 +98,6 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
     paths = [Path(p) for p in paths]
     if not paths:
         raise ValueError("calibrate: give at least one log")
-    from ._replay import build_ukf
 
     t0 = time.perf_counter()
     ukf = build_ukf(config)  # tracks the cage on every log (each replay starts it afresh)
@@ -127,7 +116,7 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
                            np.concatenate([p[2]["valid"] for p in parts]), np.concatenate([p[0] for p in parts]),
                            np.concatenate([p[3] for p in parts]))
     t1 = time.perf_counter()
-    radius = _fe.RingGeometry().outer_radius
+    radius = RingGeometry().outer_radius
     cal = fit_calibration(data, ukf.measurement.strain, ukf.measurement.ring, hbu3(), prior=prior,
                           noise_rms=config.ukf.noise_rms, gauge_radius=radius)
     report = {"logs": runs, "n_samples": int(cal.n_samples), "stride": stride, "shapes": config.ukf.shapes,
@@ -136,58 +125,6 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
     if progress:
         progress(len(paths) + 1, len(paths) + 1)
     return cal, report
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)  # a TOML basic string: JSON's escapes are TOML's
-    if isinstance(v, (bool, np.bool_)):
-        return "true" if v else "false"
-    if isinstance(v, numbers.Integral):
-        return str(int(v))
-    if isinstance(v, numbers.Real):
-        v = float(v)
-        if not math.isfinite(v):
-            raise ValueError(f"calibration: cannot write the non-finite value {v}")
-        return repr(v)
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"calibration: cannot write {type(v).__name__} to TOML")
-
-
-def write_calibration(cal: GaugeCalibration, path, provenance: dict | None = None) -> None:
-    """Write ``[calibration]`` (and ``[calibration_provenance]``: logs, settings) as TOML, atomically."""
-    path = Path(path)
-    lines = ["# flexbearing gauge calibration (flexbearing calibrate); SI units: m, rad, m/m.",
-             "# Apply with: flexbearing replay LOG --calibration " + path.name, "", "[calibration]"]
-    lines += [f"{k} = {_toml_value(v)}" for k, v in cal.to_dict().items()]
-    if provenance:
-        lines += ["", "[calibration_provenance]"]
-        lines += [f"{k} = {_toml_value(v)}" for k, v in provenance.items()]
-    _atomic_write(path, lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n", encoding="utf-8"))
-
-
-def read_calibration(path) -> GaugeCalibration:
-    """The ``[calibration]`` table of a TOML file (``flexbearing calibrate --out``)."""
-    from ._config import ConfigError, read_toml
-
-    d = read_toml(path)
-    bad = sorted(set(d) - {"calibration", "calibration_provenance"})
-    if "calibration" not in d:
-        raise ConfigError(f"{path}: no [calibration] table (write one with flexbearing calibrate --out)")
-    if bad:
-        raise ConfigError(f"{path}: unknown table(s) {bad}; known: [calibration], [calibration_provenance]")
-    return calibration_from_table(d["calibration"], path)
-
-
-def calibration_from_table(table: dict, path) -> GaugeCalibration:
-    """A ``[calibration]`` table read from the TOML file ``path``; errors name the file and the key."""
-    from ._config import ConfigError
-
-    try:
-        return GaugeCalibration.from_dict(table, where=f"{path}: [calibration]")
-    except (ValueError, TypeError) as e:
-        raise ConfigError(str(e) if str(path) in str(e) else f"{path}: [calibration]: {e}") from None
 
 
 def oracle_calibration(path, shapes: int = 6, sigma_dz: float = 10e-6) -> GaugeCalibration:
@@ -207,3 +144,24 @@ def oracle_calibration(path, shapes: int = 6, sigma_dz: float = 10e-6) -> GaugeC
     n = len(names)
     return GaugeCalibration(tuple(names), sen["gain"], dev["gauge_dz_m"], dev["gauge_dpsi_rad"],
                             dev["axial_interference_m"], sigma_dz=[sigma_dz] * n, shapes=shapes)
+
+
+def calibrate_bearing(bearing, logs, *, config=None, stride: int = 4, skip_s: float | None = None,
+                      progress=None) -> GaugeCalibration:
+    """Calibrate an instrumented bearing's gauges (gain, place) and preload from logs with known loads
+    (``/truth/loads``: a rig's load cells), as ``flexbearing calibrate`` does; returns the calibration for
+    :func:`flexbearing.estimate` (``flexbearing.calibrate`` in the API).
+
+    ``bearing``: a :class:`~flexbearing.model.Bearing`, a bearing TOML path or None (the built-in HBU3; the
+    only bearing with a built-in strain model so far). ``config``: a :class:`ReplayConfig`, a replay TOML path
+    or None. ``stride``: every stride-th sample is used; ``skip_s``: samples before it are left out
+    (default: the replay's burn-in)."""
+    from ._pipeline import resolve_inputs
+
+    config, ukf = resolve_inputs(bearing, None, config, None)
+    if ukf is not None:
+        raise ValueError("calibrate: only the built-in HBU3's strain model can be calibrated so far")
+    if isinstance(logs, (str, Path)):
+        logs = [logs]
+    cal, _report = calibrate(list(logs), config, stride=stride, skip_s=skip_s, progress=progress)
+    return cal

@@ -84,7 +84,7 @@ def time_fast_path(ukf, z, v, w, dt, n, repeats: int = 3):
 
 
 def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
-    from flexbearing.estimator._bearing_ukf import BearingUKFConfig, run_filterpy_reference
+    from flexbearing.estimator import BearingUKFConfig, run_filterpy_reference
 
     from ._replay import ReplayConfig, build_ukf
 
@@ -113,9 +113,10 @@ def bench_mhe(log_path, shapes=6, n_samples=1000, solvers=("gn-rti", "gn-sqp", "
     work between updates); ``with_ukf_realtime_factor`` adds the UKF's own time per sample."""
     import numpy as np
 
-    from flexbearing.estimator._bearing_mhe import BearingMHE
+    from flexbearing.estimator import BearingMHE
 
-    from ._replay import ReplayConfig, build_ukf, replay
+    from ._pipeline import replay
+    from ._replay import ReplayConfig, build_ukf
 
     cfg = ReplayConfig()
     cfg = ReplayConfig(ukf=cfg.ukf.replace(shapes=shapes), mhe=cfg.mhe)

@@ -31,7 +31,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from flexbearing.estimator._calibration import CalibrationPrior
+    from flexbearing.estimator import CalibrationPrior
 
     from . import _progress
     from ._calibrate import calibrate, write_calibration

@@ -38,10 +38,10 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def json_default(v):
-    """JSON encoder fallback: NumPy scalars as numbers, non-finite floats as null (as ``replay --json``)."""
-    from ._cli_replay import _json_default
+    """JSON encoder fallback of ``--json`` (:func:`flexbearing.replay._atomic.json_default`, anything else as text)."""
+    from ._atomic import json_default as encode
 
-    return _json_default(v)
+    return encode(v, fallback=str)
 
 
 def run(args) -> int:

@@ -40,7 +40,8 @@ def study(scenario, runs, duration, truth_model="reduced", config=None, keep=Non
     from scipy.stats import chi2
 
     from ._accuracy import whiteness
-    from ._replay import build_ukf, load_replay_config, replay
+    from ._pipeline import EstimateStream
+    from ._replay import build_ukf, load_replay_config
     from ._simulate import simulate
     from ._truth import default_truth_models
 
@@ -56,18 +57,16 @@ def study(scenario, runs, duration, truth_model="reduced", config=None, keep=Non
             log = folder / f"{scenario}-{truth_model}-{1000 + i}.mcap"
             if not log.exists():
                 simulate(bundle, scenario, duration, 1000 + i, log, truth_model=truth_model)
-            rec: list = []
-            chunks: list = []
-            innov: list = []
-            res = replay(log, cfg, ukf=ukf, record_nees=rec, callbacks=(chunks.append,), record_innovation=innov)
-            wh = whiteness(np.concatenate(innov), max_lag=20)
+            stream = EstimateStream(log, cfg, ukf=ukf)
+            chunks = list(stream)
+            res = stream.summary
+            after = [c.t >= stream.burn_end for c in chunks]
+            wh = whiteness(np.concatenate([c.innovation[k] for c, k in zip(chunks, after)]), max_lag=20)
             white.append(wh["fraction_outside"])
-            t = np.concatenate([a for a, _ in rec]) if rec else np.empty(0)
-            ne = np.concatenate([b for _, b in rec]) if rec else np.empty(0)
+            t = np.concatenate([c.t[k] for c, k in zip(chunks, after)])
+            ne = np.concatenate([c.nees[k] for c, k in zip(chunks, after)])
             nees_runs.append((t, ne))
-            burn = res["burn_in_s"]
-            for c in chunks:
-                k = c.t >= burn
+            for c, k in zip(chunks, after):
                 nis.append(c.nis[k])
                 dof.append(c.nis_dof[k])
             per_run.append({"seed": 1000 + i, "anees": res["anees"], "anis_per_dof": res["anis_per_dof"],

@@ -87,8 +87,7 @@ def read_layout(path, fe) -> list[int]:
 
 def layout_measurement(fe, idx, shapes: int, ring=None):
     """Measurement model of the FE gauges ``idx`` with the ring model truncated to ``shapes``."""
-    from flexbearing.model._measurement import StrainMeasurement
-    from flexbearing.model._strain import GaugeLayout, StrainModel
+    from flexbearing.model import GaugeLayout, StrainMeasurement, StrainModel
 
     from ._ringfile import default_ring_model
     from ._truth import default_layout_from
@@ -112,10 +111,10 @@ def _finite(x):
 def observability_report(fe, idx, loads, *, shapes: int = 6, speed_rpm: float = 1000.0,
                          noise: float = 1e-6) -> dict:
     """The result in the JSON schema of docs/observability.md (SI units; inf as null)."""
-    from flexbearing.model import _observability as obs
+    from flexbearing.model import observability
 
     meas = layout_measurement(fe, idx, shapes)
-    o = obs.observability(meas, loads, speed_rpm=speed_rpm, noise=noise)
+    o = observability(meas, loads, speed_rpm=speed_rpm, noise=noise)
     return {
         "layout": list(meas.strain.layout.names),
         "shapes": int(shapes),
@@ -141,10 +140,10 @@ def sign_report(fe, idx, loads, *, shapes: int = 6, speed_rpm: float = 1000.0, n
                 amplitudes=None) -> dict:
     """The sign test (:func:`flexbearing.model._observability.sign_separation`) as the JSON object
     ``sign_separation`` of docs/observability.md (SI units; inf as null)."""
-    from flexbearing.model import _observability as obs
+    from flexbearing.model import sign_separation
 
     meas = layout_measurement(fe, idx, shapes)
-    s = obs.sign_separation(meas, loads, amplitudes, speed_rpm=speed_rpm, noise=noise)
+    s = sign_separation(meas, loads, amplitudes, speed_rpm=speed_rpm, noise=noise)
     per = {}
     for j, n in enumerate(LOAD_NAMES):
         per[n] = {"amplitude": float(s.amplitude[j]), "raw_rms": float(s.raw_rms[j]),

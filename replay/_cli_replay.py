@@ -15,9 +15,11 @@ import argparse
 import contextlib
 import json
 import math
+from functools import partial
 from pathlib import Path
 
 from ._accuracy import LOAD_NAMES
+from ._atomic import json_default
 
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
@@ -59,8 +61,8 @@ def _per_run(path: str | None, label: str, both: bool) -> str | None:
 def _replay_run(replay, path, cfg, label, ukf, callbacks, progress, t_end):
     try:
         return replay(path, cfg, estimator=label, ukf=ukf, callbacks=callbacks, progress=progress, t_end=t_end)
-    except ModuleNotFoundError as e:  # the MHE replay is an optional module
-        if label == "mhe" and (e.name or "").endswith("_replay_mhe"):
+    except ModuleNotFoundError as e:  # the MHE needs casadi
+        if label == "mhe" and (e.name or "") == "casadi":
             raise ValueError(f"--estimator {label}: the MHE replay is not available in this installation "
                              f"({e})") from None
         raise
@@ -79,13 +81,17 @@ def run(args) -> int:
     from . import _progress
     from ._estimates import CsvEstimateWriter, EstimateWriter
     from ._log import open_log
-    from ._replay import build_ukf, file_sha256, load_replay_config, replay
+    from ._pipeline import replay
+    from ._replay import build_ukf, file_sha256, load_replay_config
 
     path = Path(args.file)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
     if args.rrd is not None and not (math.isfinite(args.rrd_fps) and args.rrd_fps > 0):
         raise ValueError(f"--rrd-fps must be a positive frame rate [Hz], got {args.rrd_fps}")
+    for opt, out in (("--out", args.out), ("--csv", args.csv), ("--rrd", args.rrd)):
+        if out is not None and Path(out).resolve() == path.resolve():
+            raise ValueError(f"{opt} {out}: is the input log; write the output to another path")
     cfg = load_replay_config(args.config, args.shapes, args.calibration)
     if args.recover:
         from dataclasses import replace
@@ -166,13 +172,9 @@ def format_recording(info: dict) -> str:
                else ""))
 
 
-def _json_default(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    try:
-        return v.item()
-    except AttributeError:
-        return str(v)
+#: ``default=`` of the ``--json`` output (also ``compare --json``): NumPy values as numbers, non-finite as
+#: null, anything else as its ``str``.
+_json_default = partial(json_default, fallback=str)
 
 
 def format_summary(res: dict) -> str:

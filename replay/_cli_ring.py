@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -48,7 +47,7 @@ def _fe(args) -> int:
 def _fit(args) -> int:
     fe = load_fe_results(args.fe)
     if args.variant == "raceway":
-        from flexbearing.model._ring import fit_raceway_model
+        from flexbearing.model import fit_raceway_model
 
         if fe.u_race is None:
             raise ValueError(f"{args.fe}: u_race: the raceway variant needs the full raceway compliance")

@@ -73,7 +73,7 @@ def solve_report(bearing, loads: np.ndarray, shapes: int = 0, ring=None) -> dict
     """
     balls = ball_set(bearing)
     if shapes:
-        from flexbearing.model._flexible import solve_flexible
+        from flexbearing.model import solve_flexible
 
         sol, fs = solve_flexible(balls, ring.truncated(shapes), loads)
         state = fs.state

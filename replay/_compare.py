@@ -1,20 +1,15 @@
 """Estimators side by side on strain logs: accuracy, consistency and speed tables, plots, recordings.
 
-:func:`compare` replays every log through every requested run (estimator × ring shapes M) with
-:func:`flexbearing.replay._replay.replay`, so each figure is exactly the replay's own summary, and returns a
-:class:`Comparison`: one record per run (the ``--json`` of ``flexbearing compare``) and one *overall* record
-per run over all logs, pooled from the per-log statistics (below). The comparison formats itself as a terminal
-table, Markdown and CSV; plots and Rerun recordings are written per log while its runs are in memory.
+:func:`compare` replays every log through every requested run (estimator × ring shapes M) with the
+estimation pipeline (:class:`flexbearing.replay._pipeline.EstimateStream`), so each figure is exactly the
+replay's own summary, and returns a :class:`Comparison`: one record per run (the ``--json`` of ``flexbearing
+compare``) and one *overall* record per run over all logs. The comparison formats itself as a terminal table,
+Markdown and CSV; plots and Rerun recordings are written per log while its runs are in memory.
 
-Pooling over logs (per load, per run; log i contributes its ``n_i`` samples after its burn-in):
-
-    RMSE = sqrt(Σ n_i RMSE_i² / Σ n_i),  bias = Σ n_i bias_i / Σ n_i,  max error = max_i,
-    2σ coverage = Σ n_i cov_i / Σ n_i,   std² of the truth = Σ n_i (std_i² + (mean_i − mean)²) / Σ n_i,
-
-so the overall row is what :func:`~flexbearing.replay._accuracy.load_accuracy` gives on the concatenated
-samples (tested); nRMSE = RMSE / std of the truth (None for a constant truth, as in replay). ANEES is pooled
-with the same weights, the average NIS with the number of samples; compute time is summed and the real-time
-factor is the total log time over the total wall time.
+Pooling over logs: each run's :class:`~flexbearing.replay._accuracy.LoadAccuracy` (the one scorer) is merged,
+so the overall accuracy is exactly that of the concatenated samples after each log's burn-in. ANEES is pooled
+with the scored samples as weights, the average NIS with the number of samples; compute time is summed and the
+real-time factor is the total log time over the total wall time.
 
 Speed: before its timed runs each process replays the first samples of its log once, untimed
 (:func:`warm_up`), so no run's wall time contains the one-time compilation of the estimators (about 30 s on a
@@ -44,7 +39,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ._accuracy import CONSTANT_TRUTH, FULL_SCALE, LOAD_NAMES, truth_at
+from ._accuracy import FULL_SCALE, LOAD_NAMES, LoadAccuracy
+from ._atomic import AtomicFile, atomic_write
 
 log = logging.getLogger("flexbearing.replay.compare")
 
@@ -102,37 +98,16 @@ def run_specs(estimators: Sequence[str], base_shapes: int, shapes: Sequence[int]
 # --------------------------------------------------------------------------------------------
 # Pooling
 # --------------------------------------------------------------------------------------------
-def pool_accuracy(parts: Sequence[tuple[dict, Sequence[float]]]) -> dict | None:
-    """Accuracy over several logs from each log's accuracy (the replay's ``accuracy``, with ``n`` and
-    ``truth_std`` per load) and its truth mean per load (5,) over the same samples. None if no part has any.
-
-    Returns ``LOAD_NAMES`` -> {rmse, nrmse, bias, max_abs, coverage_2sigma, truth_std, n}; see the module
-    docstring for the formulas.
-    """
-    parts = [(a, m) for a, m in parts if a]
+def pool_accuracy(parts: Sequence[LoadAccuracy | None]) -> dict | None:
+    """Accuracy over several logs: the runs' :class:`LoadAccuracy` accumulators merged, so the overall row
+    is exactly the statistics of the concatenated samples. None if no part has truth."""
+    parts = [a for a in parts if a is not None]
     if not parts:
         return None
-    out = {}
-    for i, name in enumerate(LOAD_NAMES):
-        rows = [(a[name], float(m[i])) for a, m in parts if a[name].get("rmse") is not None and a[name].get("n")]
-        n = sum(r["n"] for r, _ in rows)
-        if n == 0:
-            out[name] = {k: None for k in (*STATS, "truth_std")} | {"n": 0}
-            continue
-        w = [r["n"] / n for r, _ in rows]
-        rmse = math.sqrt(sum(wi * r["rmse"] ** 2 for wi, (r, _) in zip(w, rows)))
-        bias = sum(wi * r["bias"] for wi, (r, _) in zip(w, rows))
-        cov_rows = [(r["n"], r["coverage_2sigma"]) for r, _ in rows if r.get("coverage_2sigma") is not None]
-        cov = (sum(k * c for k, c in cov_rows) / sum(k for k, _ in cov_rows)) if cov_rows else None
-        std = None
-        if all(r.get("truth_std") is not None and math.isfinite(m) for r, m in rows):
-            mean = sum(wi * m for wi, (_, m) in zip(w, rows))
-            std = math.sqrt(sum(wi * (r["truth_std"] ** 2 + (m - mean) ** 2) for wi, (r, m) in zip(w, rows)))
-        out[name] = {"rmse": rmse,
-                     "nrmse": rmse / std if std is not None and std >= CONSTANT_TRUTH * FULL_SCALE[i] else None,
-                     "bias": bias, "max_abs": max(r["max_abs"] for r, _ in rows), "coverage_2sigma": cov,
-                     "truth_std": std, "n": int(n)}
-    return out
+    pool = LoadAccuracy()
+    for a in parts:
+        pool.merge(a)
+    return pool.result()
 
 
 def _weighted(values: Sequence[tuple[float | None, float]]) -> float | None:
@@ -149,7 +124,7 @@ def _overall(runs: list[dict], specs: list[RunSpec]) -> list[dict]:
             continue
         wall = sum(r["wall_s"] for r in rs)
         dur = sum(r["duration_s"] for r in rs)
-        acc = pool_accuracy([(r["accuracy"], r["_truth_mean"]) for r in rs])
+        acc = pool_accuracy([r.get("_acc") for r in rs])
         n_acc = [(r["accuracy"] or {}).get("Fx", {}).get("n") or 0 for r in rs]
         out.append({
             "log": "all", "logs": [r["log"] for r in rs], "estimator": s.estimator, "shapes": s.shapes,
@@ -312,14 +287,8 @@ class Comparison:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "w", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+    with AtomicFile(path, "w", newline="") as f:
+        f.write(text)
 
 
 # --------------------------------------------------------------------------------------------
@@ -341,8 +310,9 @@ class _Series:
         self.n += chunk.t.size
         sel = k % self.stride == 0
         if sel.any():
+            tr = chunk.truth if chunk.truth is not None else np.full((chunk.t.size, 5), np.nan)
             self._parts.append((k[sel], np.asarray(chunk.t)[sel], np.asarray(chunk.loads)[sel],
-                                np.asarray(chunk.sigma_loads)[sel]))
+                                np.asarray(chunk.sigma_loads)[sel], np.asarray(tr)[sel]))
             self._held += int(sel.sum())
         while self._held > self.max_points:
             self.stride *= 2
@@ -350,30 +320,10 @@ class _Series:
             self._held = sum(p[0].size for p in self._parts)
 
     def arrays(self):
+        """(t (n,), loads (n, 5), sigma (n, 5), truth (n, 5), NaN without truth) of the kept samples."""
         if not self._parts:
-            return np.empty(0), np.empty((0, 5)), np.empty((0, 5))
-        return tuple(np.concatenate([p[i] for p in self._parts]) for i in (1, 2, 3))
-
-
-def _truth_at_times(path, t: np.ndarray, recover: bool = False) -> np.ndarray | None:
-    """The log's ``/truth/loads`` at the times ``t`` (one streaming pass; see ``truth_at``), or None."""
-    from ._log import open_log
-
-    with open_log(path, recover=recover) as lg:
-        if "/truth/loads" not in {tp.name for tp in lg.topics}:
-            return None
-        out = np.full((t.size, 5), np.nan)
-        prev_t = prev_v = None
-        for b in lg.iter_topic("/truth/loads"):
-            tt = np.asarray(b.t, float)
-            vv = np.column_stack([b.data[k] for k in _TRUTH_FIELDS])
-            if prev_t is not None and prev_t[-1] < tt[0]:
-                tt, vv = np.r_[prev_t, tt], np.vstack([prev_v, vv])
-            sel = (t >= tt[0]) & (t <= tt[-1])
-            if sel.any():
-                out[sel] = truth_at(tt, vv, t[sel])
-            prev_t, prev_v = tt[-1:], vv[-1:]
-    return out
+            return np.empty(0), np.empty((0, 5)), np.empty((0, 5)), np.empty((0, 5))
+        return tuple(np.concatenate([p[i] for p in self._parts]) for i in (1, 2, 3, 4))
 
 
 # --------------------------------------------------------------------------------------------
@@ -384,13 +334,7 @@ _PLOT_UNITS = ("kN", "kN", "kN", "kN m", "kN m")
 
 
 def _save_png(fig, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        fig.savefig(tmp, format="png", dpi=110)
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
 
 
 def plot_loads(path, title: str, runs: Sequence[dict], truth_t=None, truth=None) -> Path:
@@ -493,8 +437,8 @@ class _LogJob:
 
 def _check_available(specs: Sequence[RunSpec], rrd: bool) -> None:
     if any(s.estimator == "mhe" for s in specs) and not mhe_available():
-        raise CompareError("the MHE is not available in this installation (flexbearing.replay._replay_mhe is "
-                           "missing); run with --estimators ukf")
+        raise CompareError("the MHE is not available in this installation (casadi is missing); run with "
+                           "--estimators ukf")
     if rrd and not rrd_available():
         raise CompareError("Rerun recordings are not available in this installation (flexbearing.replay._rrd "
                            "is missing); run without --rrd")
@@ -502,7 +446,7 @@ def _check_available(specs: Sequence[RunSpec], rrd: bool) -> None:
 
 def mhe_available() -> bool:
     """True when the MHE replay is installed."""
-    return importlib.util.find_spec("flexbearing.replay._replay_mhe") is not None
+    return importlib.util.find_spec("casadi") is not None
 
 
 def rrd_available() -> bool:
@@ -553,7 +497,8 @@ def _record(job: _LogJob, spec: RunSpec, res: dict, output_s: float = 0.0) -> di
 
 def _run_log(job: _LogJob, progress: Callable[[int, int, float], None] | None = None) -> tuple[list[dict], dict]:
     """Replay one log through every run; plots and recording; returns (run records, log record)."""
-    from ._replay import build_ukf, load_replay_config, replay
+    from ._pipeline import EstimateStream
+    from ._replay import build_ukf, load_replay_config
 
     base = load_replay_config(job.config)
     if job.warm_up:  # the MHE runs the UKF alongside: its warm-up covers both
@@ -581,31 +526,29 @@ def _run_log(job: _LogJob, progress: Callable[[int, int, float], None] | None = 
                 def prog(done, total, _k=k):
                     progress(job.index, _k, min(done / total, 1.0) if total else 0.0)
             timed = _Timed(cbs)
-            res = replay(job.log, cfg, estimator=spec.estimator, ukf=ukf, callbacks=(timed,), progress=prog,
-                         t_end=job.duration)
+            stream = EstimateStream(job.log, cfg, estimator=spec.estimator, ukf=ukf, progress=prog,
+                                    t_end=job.duration)
+            for ch in stream:
+                timed(ch)
+            res = stream.summary
             if progress is not None:
                 progress(job.index, k, 1.0)
-            records.append(_record(job, spec, res, timed.seconds))
+            records.append(_record(job, spec, res, timed.seconds) | {"_acc": stream.accuracy})
             log.info("%s: %s in %.1f s (of which %.1f s plots and recording)", Path(job.log).name, spec.label,
                      res["wall_s"], timed.seconds)
             kept.append(series)
-    # truth at the kept times of every run (one pass over the log's truth)
+    # the truth came with the estimates (the stream's, on each run's kept times)
     arrays = [s.arrays() for s in kept]
-    t_all = np.unique(np.concatenate([a[0] for a in arrays])) if arrays else np.empty(0)
-    truth_all = _truth_at_times(job.log, t_all, base.recover) if t_all.size else None
+    t_all = np.concatenate([a[0] for a in arrays]) if arrays else np.empty(0)
+    t_all, first = np.unique(t_all, return_index=True)
+    tr_all = np.concatenate([a[3] for a in arrays])[first] if arrays else np.empty((0, 5))
+    truth_all = tr_all if np.isfinite(tr_all).any() else None
     plot_runs = []
-    for r, (t, loads, sig) in zip(records, arrays):
-        truth = truth_all[np.searchsorted(t_all, t)] if truth_all is not None else None
+    for r, (t, loads, sig, truth) in zip(records, arrays):
         after = t >= (t[0] if t.size else 0.0) + (r["burn_in_s"] or 0.0)
-        if truth is not None:
-            tm = truth[after]
-            with np.errstate(invalid="ignore"):
-                r["_truth_mean"] = [float(np.nanmean(tm[:, i])) if np.isfinite(tm[:, i]).any() else math.nan
-                                    for i in range(5)]
-        else:
-            r["_truth_mean"] = [math.nan] * 5
+        has = truth_all is not None
         plot_runs.append({"label": r["label"], "t": t, "loads": loads, "sigma": sig, "burn_in_s": r["burn_in_s"],
-                          "err": (loads - truth)[after] if truth is not None else np.empty((0, 5))})
+                          "err": (loads - truth)[after] if has else np.empty((0, 5))})
     plots = []
     if job.plots and job.out_dir:
         out = Path(job.out_dir)
@@ -708,8 +651,7 @@ def _standin_strain_model():
     """A strain observation model of the built-in gauge layout with the FE model's array shapes and types, from
     a closed form (the ring on an elastic foundation: G ∝ e^(−β|x|) (cos βx − sin β|x|), x the azimuth from
     the gauge). For :func:`precompile` only: compiled kernels depend on types, not values."""
-    from flexbearing.model import hbu3
-    from flexbearing.model._strain import StrainModel, default_layout
+    from flexbearing.model import StrainModel, default_layout, hbu3
 
     b = hbu3()
     lay = default_layout(b)
@@ -732,11 +674,11 @@ def _standin_strain_model():
 def precompile(log_path, estimators: Sequence[str] = ("ukf",)) -> None:
     """Compile the estimators' kernels (numba, cached on disk) without the FE study: replay the first samples
     of ``log_path`` with the default config and a stand-in strain model; the estimates are discarded."""
-    from flexbearing.estimator._bearing_ukf import BearingUKF
-    from flexbearing.model import ball_set, hbu3
-    from flexbearing.model._measurement import StrainMeasurement
+    from flexbearing.estimator import BearingUKF
+    from flexbearing.model import StrainMeasurement, ball_set, hbu3
 
-    from ._replay import load_replay_config, replay
+    from ._pipeline import replay
+    from ._replay import load_replay_config
     from ._ringfile import default_ring_model
 
     cfg = load_replay_config(None)
@@ -765,7 +707,8 @@ def warm_up(log_path, config=None, estimators: Sequence[str] = ("ukf",)) -> None
     """Replay the first few samples of ``log_path`` through each estimator not yet run in this process,
     untimed: the compiled kernels are loaded (compiled and cached on disk on a first run, about 30 s). The MHE
     replay runs the UKF too, so it warms both up."""
-    from ._replay import load_replay_config, replay
+    from ._pipeline import replay
+    from ._replay import load_replay_config
 
     cfg = load_replay_config(config)
     t_end = max(cfg.ukf.acquire_s, cfg.ukf.refine_s) + WARM_EXTRA_S

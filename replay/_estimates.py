@@ -61,10 +61,9 @@ were used. Invalid, rejected and bias are MCAP only.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import tempfile
+from functools import partial
 from pathlib import Path
 from typing import NamedTuple
 
@@ -73,7 +72,8 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from . import _proto
-from ._log import CommitOnExit, LogError, _usual_permissions, _version
+from ._atomic import AtomicFile, AtomicWriter, json_default
+from ._log import LogError, _version
 
 __all__ = [
     "CSV_COLUMNS", "CsvEstimateWriter", "EstimateChunk", "EstimateFileError", "EstimateWriter",
@@ -226,6 +226,17 @@ class EstimateChunk(NamedTuple):
     #: (n, n_g) gauge strain predicted by the estimator's model at its estimate, gauge offset included
     #: [m/m]; or None. Not written to the estimate files; for recordings.
     strain_pred: np.ndarray | None = None
+    #: (n, 5, 5) covariance of ``loads`` as reported (the estimator's plus the model-error allowance)
+    #: [N², N² m, (N m)²]; or None.
+    covariance: np.ndarray | None = None
+    #: (n, n_g) innovation of each candidate gauge normalised by its predicted 1σ [-], NaN elsewhere; or
+    #: None (the MHE). For consistency tests.
+    innovation: np.ndarray | None = None
+    #: (n, 5) true loads at ``t`` when the log has ``/truth/loads`` (simulated logs; never read by the
+    #: estimators), else None.
+    truth: np.ndarray | None = None
+    #: (n,) NEES of the loads against ``truth`` (NaN before the burn-in or without truth); or None.
+    nees: np.ndarray | None = None
 
 
 #: EstimateChunk fields -> (kind, trailing shape key); "f" float, "i" int, "b" bool.
@@ -271,11 +282,7 @@ def _checked(chunk, n_gauges: int, n_rows: int, where) -> dict:
     return out
 
 
-def _json_default(v):
-    if isinstance(v, (np.ndarray, np.generic)):
-        return v.tolist()
-    if isinstance(v, os.PathLike):
-        return os.fspath(v)
+def _not_json(v):
     raise TypeError(f"metadata value of type {type(v).__name__} is not JSON serializable")
 
 
@@ -292,7 +299,8 @@ def _metadata_record(metadata: dict, estimator: str, n_gauges: int, n_rows: int,
         "units": json.dumps({f"{topic}.{f}": u for topic, units in _UNITS.items()
                              for f, u in units.items()}),
     }
-    extra = {str(k): v if isinstance(v, str) else json.dumps(v, default=_json_default)
+    default = partial(json_default, fallback=_not_json)
+    extra = {str(k): v if isinstance(v, str) else json.dumps(v, default=default)
              for k, v in metadata.items()}
     clash = set(extra) & set(rec)
     if clash:
@@ -306,67 +314,10 @@ def _flags(a: np.ndarray) -> list[int]:
     return a.astype(np.uint32).ravel().tolist()
 
 
-class _AtomicFile:
-    """Temporary file in the target folder, renamed onto the target by :meth:`commit`."""
-
-    def __init__(self, path: Path, mode: str):
-        fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.",
-                                   suffix=".partial")
-        self.path, self.tmp = path, Path(tmp)
-        self.file = (os.fdopen(fd, "wb") if mode == "b"
-                     else os.fdopen(fd, "w", newline="", encoding="ascii", buffering=1 << 20))
-
-    def commit(self) -> None:
-        self.file.flush()
-        os.fsync(self.file.fileno())
-        self.file.close()
-        _usual_permissions(self.tmp)
-        os.replace(self.tmp, self.path)
-
-    def discard(self) -> None:
-        with contextlib.suppress(Exception):
-            self.file.close()
-        with contextlib.suppress(FileNotFoundError):
-            self.tmp.unlink()
-
-
-class _AtomicWriter(CommitOnExit):
-    """Close and abort shared by the two writers (commit on success, else discard)."""
-
-    _out: _AtomicFile
-    _closed: bool
-
-    def _finish(self) -> None:
-        """Write the end of the file (before fsync and rename)."""
-
-    def close(self) -> None:
-        """Finish the file, fsync and rename it onto the target path."""
-        if self._closed:
-            return
-        try:
-            self._finish()
-            self._out.commit()
-        except BaseException:
-            self.abort()
-            raise
-        self._closed = True
-
-    def abort(self) -> None:
-        """Discard the temporary file; any file already at the target path is left untouched."""
-        if self._closed:
-            return
-        self._closed = True
-        self._out.discard()
-
-    def _check_open(self) -> None:
-        if self._closed:
-            raise ValueError(f"{self.path}: writer is closed")
-
-
 # --------------------------------------------------------------------------------------------
 # MCAP
 # --------------------------------------------------------------------------------------------
-class EstimateWriter(_AtomicWriter):
+class EstimateWriter(AtomicWriter):
     """Write estimator output as an MCAP estimate file, atomically.
 
     The file is written under a temporary name in the target folder and renamed onto ``path`` by
@@ -421,7 +372,7 @@ class EstimateWriter(_AtomicWriter):
         self._last_ns: int | None = None
         self._period = 0.0
         self._with_bias: bool | None = None
-        self._out = _AtomicFile(self.path, "b")
+        self._out = AtomicFile(self.path, "wb")
         try:
             self._writer = Writer(self._out.file, compression=comp, enable_data_crcs=True)
             self._writer.start(profile="", library=f"flexbearing/{_version()}")
@@ -671,7 +622,7 @@ def csv_header(n_rows: int) -> list[str]:
             *(f"cage_rate_{r}" for r in range(n_rows)), "masked"]
 
 
-class CsvEstimateWriter(_AtomicWriter):
+class CsvEstimateWriter(AtomicWriter):
     """Write estimator output as CSV, one row per sample, atomically (see the module docstring).
 
     Same temporary-file protocol as :class:`EstimateWriter`. Each :meth:`write` formats a whole
@@ -700,7 +651,7 @@ class CsvEstimateWriter(_AtomicWriter):
                       if self.n_gauges <= 62 else None)
         self._masked: dict[int, str] = {}
         self._closed = False
-        self._out = _AtomicFile(self.path, "t")
+        self._out = AtomicFile(self.path, "w", newline="", encoding="ascii", buffering=1 << 20)
         try:
             self._out.file.write(",".join(self.columns) + "\n")
         except BaseException:

@@ -10,7 +10,6 @@ import argparse
 import json
 import sys
 
-from ._log import LogError, export_topic_csv, log_info
 
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
@@ -62,7 +61,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def cmd_log_strip(args) -> int:
-    from ._log import StrainLogWriter, open_log
+    from ._log import LogError, StrainLogWriter, open_log
 
     try:
         with open_log(args.file) as lg:
@@ -119,6 +118,8 @@ def _num(x) -> str:
 
 def cmd_log_info(args) -> int:
     """Handler of ``log info``."""
+    from ._log import LogError, log_info
+
     try:
         d = log_info(args.file, recover=args.recover, validate_crcs=args.validate_crcs)
     except LogError as exc:
@@ -132,6 +133,8 @@ def cmd_log_info(args) -> int:
 
 def cmd_log_export(args) -> int:
     """Handler of ``log export``."""
+    from ._log import LogError, export_topic_csv
+
     try:
         rows = export_topic_csv(args.file, args.topic, args.csv, recover=args.recover)
     except (LogError, OSError) as exc:

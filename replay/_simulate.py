@@ -53,16 +53,12 @@ from typing import Any, Callable, Literal
 import numpy as np
 from scipy import signal
 
-from flexbearing.model import BallSet, Bearing, ball_set, capacity
-from flexbearing.model._flexible import solve_flexible
-from flexbearing.model._measurement import StrainMeasurement
-from flexbearing.model._kinematics import loaded_cage_ratio, nominal_cage_ratio
-from flexbearing.model._reference import RaceCompliance, solve_reference
-from flexbearing.model._ring import RingModel
-from flexbearing.model._strain import GaugeLayout, StrainModel
+from flexbearing.model import (
+    BallSet, Bearing, GaugeLayout, RaceCompliance, RingModel, StrainMeasurement, StrainModel, ball_set,
+    capacity, loaded_cage_ratio, nominal_cage_ratio, solve_flexible, solve_reference)
 
 __all__ = [
-    "AntiAlias", "CapacityError", "DeviationSpec", "Deviations", "FaultSpec", "SCENARIOS", "STREAMS",
+    "AntiAlias", "CapacityError", "DeviatedBearing", "DeviationSpec", "Deviations", "FaultSpec", "SCENARIOS", "STREAMS",
     "Scenario", "SensorSpec", "Sensor", "SimResult", "SimSettings", "SlipSpec", "TruthModels",
     "draw_deviations", "draw_sensor", "scenario", "shortcut_error", "simulate", "slip_function",
 ]
@@ -586,7 +582,7 @@ class _Node:
     max_pressure: float
 
 
-class _Truth:
+class DeviatedBearing:
     """Physical bearing of one run: deviated ball set, race compliance, displaced strain model."""
 
     def __init__(self, bundle: TruthModels, dev: Deviations, s: SimSettings):
@@ -953,7 +949,7 @@ def _cumtrapz(y, dt, y0=0.0):
 
 def _run_reference(bundle, sc, T, s: SimSettings, dev, phase0, slip_fn, aa: AntiAlias, out: _Output,
                    sensor: Sensor, noise_rng, fault, pb):
-    truth = _Truth(bundle, dev, s)
+    truth = DeviatedBearing(bundle, dev, s)
     R = int(s.oversample)
     fs = s.sample_rate
     fi = fs * R
@@ -1119,7 +1115,7 @@ def shortcut_error(bundle: TruthModels, scenario_name: str | Scenario, duration:
     T = float(duration)
     rng = {name: np.random.default_rng(ss) for name, ss in zip(STREAMS, np.random.SeedSequence(seed).spawn(len(STREAMS)))}
     dev = draw_deviations(s.deviations, rng["deviations"], bundle.layout.n, bundle.gauge_radius)
-    truth = _Truth(bundle, dev, s)
+    truth = DeviatedBearing(bundle, dev, s)
     R = s.oversample
     fi = s.sample_rate * R
     n_int = int(round(T * s.sample_rate)) * R

@@ -14,10 +14,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from flexbearing.model import LOAD_NAMES, BallSet, ball_state, solve_rigid
-from flexbearing.model._flexible import solve_flexible
-from flexbearing.model._reference import RaceCompliance, solve_reference
-from flexbearing.model._ring import RingModel
+from flexbearing.model import (
+    LOAD_NAMES, BallSet, RaceCompliance, RingModel, ball_state, solve_flexible, solve_reference, solve_rigid)
+
+from ._atomic import atomic_write
 
 #: Table 3 (pure radial) and Table 4 (combined Fx, Fz, Mx) load cases [N, N m].
 CASES = (
@@ -168,7 +168,7 @@ def plot_case(result: CaseResult, balls: BallSet, path, models=("reference", "M4
     loads = ", ".join(f"{n}={v:g}" for n, v in zip(LOAD_NAMES, result.loads) if v)
     fig.suptitle(f"{result.name}  ({loads})")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     plt.close(fig)
 
 

@@ -24,14 +24,14 @@ def fe_cache(tmp_path_factory):
 @pytest.fixture(scope="session")
 def ring_fe(fe_cache):
     """The ring-model FE study of the built-in HBU3 (default mesh, ~40 s)."""
-    from flexbearing.replay import _truth
+    from flexbearing.replay import ring_study
 
-    return _truth.ring_study()
+    return ring_study()
 
 
 @pytest.fixture(scope="session")
 def reference_fe(fe_cache):
     """The reference FE study (fine mesh, direction-resolved, ~80 s) and its direction-resolved strain."""
-    from flexbearing.replay import _truth
+    from flexbearing.replay import reference_study
 
-    return _truth.reference_study()
+    return reference_study()

@@ -1,5 +1,15 @@
 """flexbearing: model-based bearing load monitoring.
 
+The estimation API (all names load lazily, PEP 562: ``import flexbearing`` imports neither numba nor CasADi)::
+
+    import flexbearing as fb
+    bearing = fb.hbu3()                                   # or fb.load_bearing("my-bearing.toml")
+    cal = fb.calibrate(bearing, ["recordings/calibration.mcap"])
+    est = fb.estimate("recordings/rig-case-1.mcap", bearing, calibration=cal, estimator="ukf")
+    est.t, est.loads, est.covariance, est.summary, est.to_pandas()
+    for block in fb.estimate_blocks("long.mcap", bearing, calibration=cal):   # bounded memory
+        ...
+
 Sub-packages
 ------------
 flexbearing.model
@@ -8,9 +18,10 @@ flexbearing.model
 flexbearing.estimator
     State estimators (UKF, MHE) fed by a measurement model from ``flexbearing.model``.
 flexbearing.replay
-    The outside world: configuration files, MCAP logs, simulator, replay loop, recordings, CLI.
+    The outside world: configuration files, MCAP logs, simulator, estimation pipeline, recordings, CLI.
 """
 
+import importlib as _importlib
 import os as _os
 
 # The estimators' linear algebra is on small matrices (5 to 25 states, 8 gauges, banded windows): a
@@ -23,3 +34,47 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 del _var
 
 __version__ = "0.1.0"
+
+#: Public name -> (public module, attribute).
+_EXPORTS = {
+    # bearings
+    "Bearing": ("flexbearing.model", "Bearing"),
+    "hbu3": ("flexbearing.model", "hbu3"),
+    "load_bearing": ("flexbearing.replay", "load_bearing"),
+    # calibration
+    "calibrate": ("flexbearing.replay", "calibrate_bearing"),
+    "GaugeCalibration": ("flexbearing.estimator", "GaugeCalibration"),
+    "read_calibration": ("flexbearing.replay", "read_calibration"),
+    "write_calibration": ("flexbearing.replay", "write_calibration"),
+    # estimation
+    "estimate": ("flexbearing.replay", "estimate"),
+    "estimate_blocks": ("flexbearing.replay", "estimate_blocks"),
+    "Estimate": ("flexbearing.replay", "Estimate"),
+    "EstimateStream": ("flexbearing.replay", "EstimateStream"),
+    "EstimateChunk": ("flexbearing.replay", "EstimateChunk"),
+    "ReplayConfig": ("flexbearing.replay", "ReplayConfig"),
+    "load_replay_config": ("flexbearing.replay", "load_replay_config"),
+    # logs
+    "open_log": ("flexbearing.replay", "open_log"),
+}
+_SUBPACKAGES = ("model", "estimator", "replay")
+
+__all__ = ["__version__", *sorted(_EXPORTS)]
+
+
+def __getattr__(name: str):
+    """PEP 562: import what defines ``name`` on first use, then keep it here."""
+    if name in _SUBPACKAGES:
+        value = _importlib.import_module(f"{__name__}.{name}")
+    else:
+        try:
+            module, attr = _EXPORTS[name]
+        except KeyError:
+            raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+        value = getattr(_importlib.import_module(module), attr)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__) | set(_SUBPACKAGES))

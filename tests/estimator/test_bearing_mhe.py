@@ -9,21 +9,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flexbearing.estimator._bearing_mhe import BearingMHE, BearingMHEConfig
-from flexbearing.estimator._bearing_ukf import BearingUKF, BearingUKFConfig
-from flexbearing.estimator._tangent import tangent_batch
-from flexbearing.model import ball_set, hbu3
-from flexbearing.model._measurement import StrainMeasurement
-from flexbearing.replay._ringfile import default_ring_model
+from flexbearing.estimator import BearingMHE, BearingMHEConfig, BearingUKF, BearingUKFConfig, tangent_batch
+from flexbearing.model import StrainMeasurement, ball_set, hbu3
+from flexbearing.replay import default_ring_model
 
 F_TRUE = np.array([4900.0, -700.0, 2000.0, -100.0, -900.0])
 
 
 @pytest.fixture(scope="module")
 def ukf(fe_cache):
-    from flexbearing.replay import _truth
+    from flexbearing.replay import estimator_strain_model
 
-    meas = StrainMeasurement(ball_set(hbu3()), default_ring_model().truncated(6), _truth.estimator_strain_model())
+    meas = StrainMeasurement(ball_set(hbu3()), default_ring_model().truncated(6), estimator_strain_model())
     return BearingUKF(meas, BearingUKFConfig(), theta="table")
 
 

@@ -10,19 +10,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flexbearing.estimator._bearing_ukf import BearingUKF, BearingUKFConfig, run_filterpy_reference
-from flexbearing.model import ball_set, hbu3
-from flexbearing.model._measurement import StrainMeasurement
-from flexbearing.model._strain import StrainModel
-from flexbearing.replay._ringfile import default_ring_model
+from flexbearing.estimator import BearingUKF, BearingUKFConfig, run_filterpy_reference
+from flexbearing.model import StrainMeasurement, ball_set, hbu3
+from flexbearing.replay import default_ring_model
 
 
 @pytest.fixture(scope="module")
 def meas(fe_cache):
     """The estimator's model: M = 6, direction-resolved strain with its axial derivative."""
-    from flexbearing.replay import _truth
+    from flexbearing.replay import estimator_strain_model
 
-    sm = _truth.estimator_strain_model()
+    sm = estimator_strain_model()
     assert sm.G_rz is not None and sm.G_rz_dz is not None
     return StrainMeasurement(ball_set(hbu3()), default_ring_model().truncated(6), sm)
 
@@ -69,7 +67,7 @@ def test_fast_path_equals_filterpy(meas):
 
 def test_kernel_equals_numpy_ukf(meas):
     """One block of the compiled filter equals the generic UKF with the single-point model."""
-    from flexbearing.estimator._ukf import UKFSettings, run_ukf
+    from flexbearing.estimator import UKFSettings, run_ukf
 
     ukf = BearingUKF(meas, BearingUKFConfig(gate="off", tol=1e-10, position_mode="estimate"), theta="series")
     x0, z, valid, speed, dt = _data(ukf, 25, 2)
@@ -124,7 +122,7 @@ def test_acquisition_finds_the_cage_phases(meas):
 def test_single_point_model_equals_numpy(meas):
     """hx of one state = the NumPy flexible inverse at its loads, direction-resolved strain with the axial
     gauge shifts, gains and offsets (eqs. 1–19 and the observation model)."""
-    from flexbearing.model._flexible import solve_flexible
+    from flexbearing.model import solve_flexible
 
     ukf = BearingUKF(meas, BearingUKFConfig(gain_states=True, tol=1e-10), theta="series")
     lay = ukf.layout
@@ -184,7 +182,7 @@ def test_load_step_is_a_maneuver_not_an_outlier(meas):
 
 def test_ambiguity_hypotheses():
     """31 hypotheses: every non-empty subset of the five loads sign-reversed, each once, none the identity."""
-    from flexbearing.estimator._bearing_ukf import BearingUKF as B
+    from flexbearing.estimator import BearingUKF as B
 
     F = np.array([4000.0, 300.0, -3000.0, -1000.0, 1000.0])
     h = B.ambiguity_hypotheses(None, F)

@@ -13,18 +13,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flexbearing.estimator._calibration import (CalibrationData, CalibrationPrior, GaugeCalibration,
-                                                fit_calibration)
-from flexbearing.model import ball_set, hbu3
-from flexbearing.model._flexible import solve_flexible
-from flexbearing.replay._ringfile import default_ring_model
+from flexbearing.estimator import CalibrationData, CalibrationPrior, GaugeCalibration, fit_calibration
+from flexbearing.model import ball_set, hbu3, solve_flexible
+from flexbearing.replay import default_ring_model
 
 
 @pytest.fixture(scope="module")
 def sm(fe_cache):
-    from flexbearing.replay import _truth
+    from flexbearing.replay import estimator_strain_model
 
-    return _truth.estimator_strain_model()
+    return estimator_strain_model()
 
 
 def _balls_state(F, cage, bearing=None):
@@ -73,7 +71,7 @@ def test_calibrated_errors(sm):
         sm.calibrated(gain=np.ones(7))
     with pytest.raises(ValueError, match="dpsi must be 8 finite values"):
         sm.calibrated(dpsi=np.full(8, np.nan))
-    from flexbearing.model._strain import StrainModel
+    from flexbearing.model import StrainModel
 
     bare = StrainModel(sm.azimuth, sm.G, sm.layout)
     with pytest.raises(ValueError, match="axial gauge shift needs G_rz"):
@@ -180,7 +178,7 @@ def test_fit_contract_errors(sm):
         CalibrationData(**dict(good, loads=np.zeros((K, 4))))
     with pytest.raises(ValueError, match="too few"):
         CalibrationData(**{k: v[:10] for k, v in good.items()})
-    from flexbearing.model._strain import StrainModel
+    from flexbearing.model import StrainModel
 
     with pytest.raises(ValueError, match="direction-resolved"):
         fit_calibration(CalibrationData(**good), StrainModel(sm.azimuth, sm.G, sm.layout),

@@ -11,21 +11,18 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flexbearing.estimator._casadi_model import CasadiBearingModel
-from flexbearing.estimator._fast_h import FastStrainMeasurement
-from flexbearing.estimator._tangent import tangent_batch
-from flexbearing.model import ball_set, hbu3
-from flexbearing.model._measurement import StrainMeasurement
-from flexbearing.replay._ringfile import default_ring_model
+from flexbearing.estimator import CasadiBearingModel, FastStrainMeasurement, tangent_batch
+from flexbearing.model import StrainMeasurement, ball_set, hbu3
+from flexbearing.replay import default_ring_model
 
 RTOL = 1e-9
 
 
 @pytest.fixture(scope="module")
 def meas(fe_cache):
-    from flexbearing.replay import _truth
+    from flexbearing.replay import estimator_strain_model
 
-    return StrainMeasurement(ball_set(hbu3()), default_ring_model().truncated(6), _truth.estimator_strain_model())
+    return StrainMeasurement(ball_set(hbu3()), default_ring_model().truncated(6), estimator_strain_model())
 
 
 @pytest.fixture(scope="module")

@@ -11,21 +11,18 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from flexbearing.estimator._fast_h import FastStrainMeasurement
-from flexbearing.model import ball_set, hbu3
-from flexbearing.model._flexible import flexible_state
-from flexbearing.model._measurement import StrainMeasurement
-from flexbearing.model._strain import StrainModel
-from flexbearing.replay._ringfile import default_ring_model
+from flexbearing.estimator import FastStrainMeasurement
+from flexbearing.model import StrainMeasurement, StrainModel, ball_set, flexible_state, hbu3
+from flexbearing.replay import default_ring_model
 
 RTOL = 1e-9
 
 
 @pytest.fixture(scope="module")
 def strain_model(ring_fe):
-    from flexbearing.replay import _truth
+    from flexbearing.replay import default_layout_from
 
-    return StrainModel(ring_fe.strain_azimuth, ring_fe.strain, _truth.default_layout_from(ring_fe.gauges))
+    return StrainModel(ring_fe.strain_azimuth, ring_fe.strain, default_layout_from(ring_fe.gauges))
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +88,7 @@ def test_rigid_equals_rigid_model(balls, strain_model):
     fast = FastStrainMeasurement(meas)
     d, cage = _sigma(5)
     eps, c = fast.h(d, cage)
-    from flexbearing.model._rigid import ball_state
+    from flexbearing.model import ball_state
 
     st = ball_state(balls, d, cage)
     ref = strain_model.strain(balls.row, st.azimuth, st.Q)

@@ -14,8 +14,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from flexbearing.estimator._mhe import MHE, MHESettings, run_mhe, whitening
-from flexbearing.estimator._ukf import UKFSettings, run_ukf
+from flexbearing.estimator import MHE, MHESettings, UKFSettings, run_mhe, run_ukf, whitening
 
 N_X, N_Z = 5, 8
 Z_BALLS = 15

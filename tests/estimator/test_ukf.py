@@ -13,17 +13,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from flexbearing.estimator._ukf import (
-    UKF,
-    UKFSettings,
-    predict,
-    run_filterpy,
-    run_ukf,
-    sigma_points,
-    sigma_weights,
-    update,
-    weighted_mean,
-)
+from flexbearing.estimator import (
+    UKF, UKFSettings, predict, run_filterpy, run_ukf, sigma_points, sigma_weights, update, weighted_mean)
 
 N_X, N_Z = 5, 8
 Z_BALLS = 15

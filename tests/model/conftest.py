@@ -33,7 +33,7 @@ def foundation_u_ref():
 @pytest.fixture(scope="session")
 def foundation_race():
     """A direction-resolved raceway compliance (2 rows, 144 azimuths) from the same closed form."""
-    from flexbearing.model._reference import RaceCompliance
+    from flexbearing.model import RaceCompliance
 
     n = 144
     az = np.arange(n) * 2 * np.pi / n

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from flexbearing.model._fe import (FESettings, Raceway, RingGeometry, build_ring_model,
-                                   default_gauges, hbu3_raceways, hertz_patch,
-                                   interpolate_race, modal_compliance, plain_ring,
-                                   ring_theory_compliance, run_fe_study, _elasticity_matrix)
+from flexbearing.model import (
+    FESettings, Raceway, RingGeometry, build_ring_model, default_gauges,
+    elasticity_matrix, hbu3_raceways, hertz_patch, interpolate_race, modal_compliance,
+    plain_ring, ring_theory_compliance, run_fe_study)
 
 DEG = np.pi / 180
 
@@ -48,7 +48,7 @@ def test_assembly_matches_skfem_linear_elasticity():
     s = FESettings(n_azimuth=8, n_radial=1, n_axial=1, gauge_refine=(0.0, 0.0))
     m = build_ring_model(g, s)
     lam, mu = lame_parameters(g.youngs_modulus, g.poisson_ratio)
-    K = _elasticity_matrix(m.scalar_basis, lam, mu)
+    K = elasticity_matrix(m.scalar_basis, lam, mu)
     vb = Basis(m.mesh, ElementVector(ElementHexS2()), intorder=4)
     K_ref = asm(linear_elasticity(lam, mu), vb)
     idx = np.empty(K.shape[0], int)          # skfem dof of my dof 3 s + i

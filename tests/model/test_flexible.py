@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from flexbearing.model import ball_set, ball_state, hbu3, solve_rigid
-from flexbearing.model._flexible import flexible_state, flexible_stiffness, solve_flexible
-from flexbearing.model._ring import FitError, RingModel, fit_report, fit_ring_model, shapes
+from flexbearing.model import (
+    FitError, RingModel, ball_set, ball_state, fit_report, fit_ring_model, flexible_state,
+    flexible_stiffness, hbu3, shapes, solve_flexible, solve_rigid)
 
 BALLS = ball_set(hbu3())
 ROWS = ("outboard", "inboard")
@@ -144,7 +144,7 @@ def test_batched_flexible_matches_single(ring):
 def test_hbu3_fixed_point_diverges_newton_converges():
     """With the shipped HBU3 ring the paper's fixed point diverges (docs/model.md); Newton converges
     in a few iterations, and both agree where the fixed point converges (the ring half as compliant)."""
-    from flexbearing.replay._ringfile import default_ring_model
+    from flexbearing.replay import default_ring_model
 
     ring = default_ring_model().truncated(6)
     d = solve_rigid(BALLS, [5e3, -700, 1e3, 200, 900]).displacement

@@ -3,16 +3,9 @@
 import numpy as np
 import pytest
 
-from flexbearing.model import ball_set, ball_state, hbu3, solve_rigid
-from flexbearing.model._kinematics import (
-    ball_spacing,
-    bpfo,
-    cage_ratio,
-    integrate_cage,
-    loaded_cage_ratio,
-    nominal_cage_ratio,
-)
-from flexbearing.model._strain import StrainModel, default_layout, interpolation_error
+from flexbearing.model import (
+    StrainModel, ball_set, ball_spacing, ball_state, bpfo, cage_ratio, default_layout, hbu3, integrate_cage,
+    loaded_cage_ratio, nominal_cage_ratio, solve_rigid, strain_interpolation_error)
 
 B = hbu3()
 BALLS = ball_set(B)
@@ -77,7 +70,7 @@ def test_strain_superposition_and_interpolation():
     # Periodic: a full revolution maps to the same value.
     np.testing.assert_allclose(sm.strain(BALLS.row, BALLS.azimuth0 + 2 * np.pi, Q), eps, rtol=1e-12)
     # The cubic table interpolates a smooth influence accurately at 1°.
-    assert interpolation_error(sm) < 1e-2
+    assert strain_interpolation_error(sm) < 1e-2
 
 
 def test_strain_batched():

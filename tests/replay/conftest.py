@@ -24,11 +24,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexbearing.model import hbu3
-from flexbearing.model._reference import RaceCompliance
-from flexbearing.model._ring import fit_ring_model
-from flexbearing.model._strain import GaugeLayout, StrainModel, default_layout
-from flexbearing.replay._simulate import TruthModels
+from flexbearing.model import GaugeLayout, RaceCompliance, StrainModel, default_layout, fit_ring_model, hbu3
+from flexbearing.replay import TruthModels
 
 _spec = importlib.util.spec_from_file_location(
     "_model_conftest", Path(__file__).resolve().parents[1] / "model" / "conftest.py")

@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 
 from flexbearing.model import LOAD_NAMES as MODEL_LOAD_NAMES
-from flexbearing.replay._accuracy import (
-    FULL_SCALE, LOAD_NAMES, CsvColumnError, accuracy_from_csv, anees, anees_band, load_accuracy,
-    nees, nis_stats, truth_at, whiteness)
-from flexbearing.replay._estimates import CsvEstimateWriter, EstimateChunk
-from flexbearing.replay._log import Gauge, LogMetadata, StrainLogWriter, export_topic_csv, open_log
+from flexbearing.replay import (
+    ACCURACY_LOAD_NAMES as LOAD_NAMES, FULL_SCALE, CsvColumnError, CsvEstimateWriter, EstimateChunk, Gauge,
+    LogMetadata, StrainLogWriter, accuracy_from_csv, anees, anees_band, export_topic_csv, load_accuracy,
+    nees, nis_stats, open_log, truth_at, whiteness)
 
 FS = 2000.0
 

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexbearing.estimator._calibration import GaugeCalibration
-from flexbearing.replay._calibrate import read_calibration, write_calibration
-from flexbearing.replay._config import ConfigError
-from flexbearing.replay._replay import load_replay_config
+from flexbearing.estimator import GaugeCalibration
+from flexbearing.replay import read_calibration, write_calibration
+from flexbearing.model import ConfigError
+from flexbearing.replay import load_replay_config
 from flexbearing.replay.cli import main
 
 REC = Path(__file__).resolve().parents[2] / "recordings"
@@ -41,7 +41,7 @@ def test_file_roundtrip_atomic_and_config(tmp_path):
     umask = os.umask(0)
     os.umask(umask)
     assert p.stat().st_mode & 0o777 == 0o666 & ~umask  # as open() would make it, not mkstemp's 0600
-    from flexbearing.replay._config import read_toml
+    from flexbearing.replay import read_toml
 
     assert read_toml(p)["calibration_provenance"]["logs"] == ["rüttel-prüfstand ✓ 😀.mcap"]
     back = read_calibration(p)
@@ -103,7 +103,7 @@ def test_calibration_fixes_the_shipped_log(fe_cache, tmp_path, capsys):
     c = read_calibration(cal)
     # the simulator's draws for seed 1 (truth record): gains N(1, 2 %), preload ± 5 µm; the fit finds
     # the gains to 0.02 and keeps the residual at the noise level (1 µε, + the reduced model's error)
-    from flexbearing.replay._log import open_log
+    from flexbearing.replay import open_log
 
     with open_log(clog) as lg:
         truth = lg.read_metadata()["flexbearing.truth"]

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexbearing.replay._cli_solve import loads_vector, parse_load
+from flexbearing.replay import loads_vector, parse_load
 from flexbearing.replay.cli import main
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "docs" / "examples"

@@ -33,12 +33,10 @@ def _cli(argv) -> tuple[int, str]:
     return code, buf.getvalue()
 
 
-#: Tolerance between runs in different processes: the estimator's fast-math kernels (reassociation) compiled in
-#: a process and the same kernels loaded from numba's on-disk cache may round differently (measured over 0.4 s:
-#: 2e-6 N in an RMSE of 282 N, 8e-7 N in a bias of 6 N), so relative 1e-7 and absolute 1e-4 [N, N m; for the
-#: coverage, a fraction, below one sample in 500]; within one process, or between two that both load the
-#: cache, the figures are identical. Mixing up samples, runs or logs changes them by far more.
-CROSS_PROCESS = {"rel": 1e-7, "abs": 1e-4}
+#: Tolerance between runs in different processes: none. A process that compiled the kernels and one that loaded
+#: them from numba's disk cache give the same bits (issue 15; tests/estimator/test_determinism.py). Mixing up
+#: samples, runs or logs changes the figures by far more.
+CROSS_PROCESS = {"rel": 0.0, "abs": 0.0}
 
 
 def _same_accuracy(a: dict, b: dict, rel: float = 1e-12, abs: float = 1e-12) -> None:
@@ -54,9 +52,9 @@ def _same_accuracy(a: dict, b: dict, rel: float = 1e-12, abs: float = 1e-12) -> 
 # pooling and run list (no replay)
 # ---------------------------------------------------------------------------------------------------
 def test_pool_accuracy_equals_the_concatenated_samples():
-    """The overall row from per-log statistics equals load_accuracy on all samples at once."""
-    from flexbearing.replay._accuracy import load_accuracy
-    from flexbearing.replay._compare import pool_accuracy
+    """The overall row (the logs' accumulators merged) and a chunked accumulation both equal load_accuracy on
+    all samples at once: one scorer."""
+    from flexbearing.replay import LoadAccuracy, load_accuracy, pool_accuracy
 
     rng = np.random.default_rng(7)
     parts, E, T, S = [], [], [], []
@@ -64,7 +62,11 @@ def test_pool_accuracy_equals_the_concatenated_samples():
         truth = level * np.array([1.0, -0.5, 2.0, 0.1, -0.1]) + rng.normal(0, [50, 50, 50, 5, 5], (n, 5))
         est = truth + rng.normal([20, -10, 5, 1, 0], [100, 80, 200, 10, 10], (n, 5))
         sig = np.abs(rng.normal(100, 30, (n, 5)))
-        parts.append((load_accuracy(np.arange(n) * 5e-4, est, sig, truth, 0.0), truth.mean(0)))
+        acc = LoadAccuracy()
+        for k in range(0, n, 37):  # in blocks, as a replay streams them
+            acc.add(est[k:k + 37], sig[k:k + 37], truth[k:k + 37])
+        _same_accuracy(acc.result(), load_accuracy(np.arange(n) * 5e-4, est, sig, truth, 0.0))
+        parts.append(acc)
         E.append(est), T.append(truth), S.append(sig)
     n = sum(e.shape[0] for e in E)
     whole = load_accuracy(np.arange(n) * 5e-4, np.vstack(E), np.vstack(S), np.vstack(T), 0.0)
@@ -74,17 +76,23 @@ def test_pool_accuracy_equals_the_concatenated_samples():
         assert pooled[name]["truth_std"] == pytest.approx(whole[name]["truth_std"], rel=1e-12)
         assert pooled[name]["n"] == n
     # a constant truth in every log but different between logs: nRMSE from the spread between logs
-    a = load_accuracy(np.arange(10.0), np.full((10, 5), 1.0), None, np.zeros((10, 5)), 0.0)
-    b = load_accuracy(np.arange(10.0), np.full((10, 5), 3.0), None, np.full((10, 5), 2.0), 0.0)
-    assert a["Fx"]["nrmse"] is None and a["Fx"]["coverage_2sigma"] is None
-    p = pool_accuracy([(a, np.zeros(5)), (b, np.full(5, 2.0))])
+    a, b = LoadAccuracy(), LoadAccuracy()
+    a.add(np.full((10, 5), 1.0), None, np.zeros((10, 5)))
+    b.add(np.full((10, 5), 3.0), None, np.full((10, 5), 2.0))
+    assert a.result()["Fx"]["nrmse"] is None and a.result()["Fx"]["coverage_2sigma"] is None
+    p = pool_accuracy([a, b])
     assert p["Fx"]["truth_std"] == pytest.approx(1.0) and p["Fx"]["nrmse"] == pytest.approx(1.0)
     assert p["Fx"]["coverage_2sigma"] is None
-    assert pool_accuracy([(None, np.zeros(5))]) is None
+    assert pool_accuracy([None]) is None
+    # a large constant level loses no digits to the spread (pairwise merge, not sums of squares)
+    c = LoadAccuracy()
+    for _ in range(100):
+        c.add(np.full((20, 5), 5e3 + 1.0), None, np.full((20, 5), 5e3))
+    assert c.result()["Fx"]["truth_std"] == 0.0 and c.result()["Fx"]["nrmse"] is None
 
 
 def test_run_specs():
-    from flexbearing.replay._compare import CompareError, run_specs
+    from flexbearing.replay import CompareError, run_specs
 
     specs = run_specs(["ukf", "mhe"], 6, [0, 6, 4, 0])
     assert [(s.estimator, s.shapes, s.label) for s in specs] == [
@@ -112,24 +120,25 @@ def test_bad_input(tmp_path, capsys):
 
 
 def test_finding_the_sample_logs_and_the_output_folder(tmp_path, monkeypatch):
-    from flexbearing.replay import _cli_demo
+    from flexbearing.replay import find_sample_logs, output_base
+    from flexbearing.replay import _cli_demo  # private: monkeypatched below (no public hook for _writable)
 
     with pytest.raises(FileNotFoundError, match="rig-case-1.mcap"):
-        _cli_demo.find_sample_logs([tmp_path / "nowhere"])
-    assert _cli_demo.find_sample_logs([tmp_path / "nowhere", REC]) == [RIG, FAULTS]
+        find_sample_logs([tmp_path / "nowhere"])
+    assert find_sample_logs([tmp_path / "nowhere", REC]) == [RIG, FAULTS]
     # from anywhere (a clone, an editable install or a wheel): the shipped logs, byte for byte
     monkeypatch.chdir(tmp_path)
-    found = _cli_demo.find_sample_logs()
+    found = find_sample_logs()
     assert [p.read_bytes() for p in found] == [RIG.read_bytes(), FAULTS.read_bytes()]
     # outputs: ./recordings when it exists and is writable, else the working directory
-    assert _cli_demo.output_base(tmp_path) == tmp_path
+    assert output_base(tmp_path) == tmp_path
     (tmp_path / "recordings").mkdir()
-    assert _cli_demo.output_base(tmp_path) == tmp_path / "recordings"
+    assert output_base(tmp_path) == tmp_path / "recordings"
     monkeypatch.setattr(_cli_demo, "_writable", lambda d: Path(d) != tmp_path / "recordings")
-    assert _cli_demo.output_base(tmp_path) == tmp_path
+    assert output_base(tmp_path) == tmp_path
     monkeypatch.setattr(_cli_demo, "_writable", lambda d: False)
     with pytest.raises(ValueError, match="--out"):
-        _cli_demo.output_base(tmp_path)
+        output_base(tmp_path)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -149,7 +158,7 @@ def compared(tmp_path_factory, fe_cache):
 @pytest.fixture(scope="module")
 def direct(fe_cache):
     """The same runs through replay() itself, in this process."""
-    from flexbearing.replay._replay import load_replay_config, replay
+    from flexbearing.replay import load_replay_config, replay
 
     return {(Path(p).name, m): replay(p, load_replay_config(None, m), t_end=DUR)
             for p in (RIG, FAULTS) for m in (6, 0)}
@@ -228,7 +237,7 @@ def test_tables_and_plots(compared):
         img = imread(p)
         assert img.ndim == 3 and img.shape[0] > 300 and img.shape[1] > 600
         assert img[..., :3].std() > 0.05  # drawn, not blank
-    assert not list(out.glob(".*.tmp"))  # written atomically, nothing left over
+    assert not list(out.glob(".*.partial*"))  # written atomically, nothing left over
     # stderr is not a terminal here: no progress bar
     assert "\r" not in err and "run/s" not in err and "it/s" not in err
 
@@ -263,7 +272,7 @@ def test_a_damaged_log_is_named(tmp_path, fe_cache, capsys):
 def test_ukf_and_mhe_side_by_side_in_one_recording(tmp_path, fe_cache):
     import rerun.chunk as rc
 
-    from flexbearing.replay._replay import load_replay_config, replay
+    from flexbearing.replay import load_replay_config, replay
 
     code, text = _cli(["compare", str(RIG), "--duration", "0.3", "--rrd", "--out", str(tmp_path), "--json"])
     assert code == 0
@@ -293,7 +302,7 @@ def test_demo_from_elsewhere(tmp_path, monkeypatch, fe_cache):
     for name in ("comparison.md", "comparison.csv", "rig-case-1-loads.png", "faults-errors.png"):
         assert (tmp_path / "demo" / name).is_file(), name
         assert f"demo/{name}" in text
-    from flexbearing.replay._cli_demo import find_sample_logs
+    from flexbearing.replay import find_sample_logs
 
     assert all(str(p) in text for p in find_sample_logs())
     # the comparison table per log and pooled, and what the recording shows

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from flexbearing.model import ConfigError, ball_set, ball_state, bearing_to_dict, hbu3, solve_rigid
-from flexbearing.replay._config import load_bearing
+from flexbearing.replay import load_bearing
 from pathlib import Path
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "docs" / "examples"

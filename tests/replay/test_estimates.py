@@ -13,11 +13,12 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from flexbearing.replay import _proto
-from flexbearing.replay._estimates import (
-    MESSAGE_CLASSES, METADATA_NAME, PACKAGE, CsvEstimateWriter, EstimateChunk, EstimateFileError,
-    EstimateWriter, csv_header, file_descriptor_set_bytes, proto_text, read_estimates)
-from flexbearing.replay._log import Gauge, LogMetadata, StrainLogWriter
+from flexbearing.replay import (
+    ESTIMATE_MESSAGES as MESSAGE_CLASSES, ESTIMATE_METADATA_NAME as METADATA_NAME,
+    ESTIMATE_PROTO_PACKAGE as PACKAGE, CsvEstimateWriter, EstimateChunk, EstimateFileError, EstimateWriter,
+    Gauge, LogMetadata, StrainLogWriter, estimate_csv_header as csv_header,
+    estimate_descriptor_set as file_descriptor_set_bytes, estimate_proto_text as proto_text, read_estimates,
+    strain_log_descriptor_set)
 
 NG, NR = 8, 2
 ORIGIN = 1_700_000_000_123_456_789
@@ -75,7 +76,8 @@ def test_round_trip_exact(tmp_path, bias, jitter):
     write(path, cs)
     d = read_estimates(path)
     for field in EstimateChunk._fields:
-        if field in ("strain", "strain_pred"):  # for recordings only: the log has the strain
+        if field in ("strain", "strain_pred", "covariance", "innovation", "truth", "nees"):
+            # for recordings and the API only: the log has the strain and the truth; the files keep the 1σ
             assert field not in d
             continue
         if field == "bias" and not bias:
@@ -146,7 +148,7 @@ def test_schema_is_a_separate_file_and_strain_schema_unchanged():
     assert fds.file[0].package == "flexbearing.estimate.v1"
     assert {m.name for m in fds.file[0].message_type} == set(MESSAGE_CLASSES)
     # the strain-log schema bytes (in every shipped and simulated log) are what they were
-    digest = hashlib.sha256(_proto.file_descriptor_set_bytes()).hexdigest()
+    digest = hashlib.sha256(strain_log_descriptor_set()).hexdigest()
     assert digest == "4870c1d673e3beb89e02429dda8c59de10a8bb4ac46f2576560d97ddced24672"
 
 

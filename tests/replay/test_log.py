@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -15,13 +14,13 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from flexbearing.replay import _log
-from flexbearing.replay._log import (
-    DEFAULT_SATURATION_STRAIN, CorruptLogError, CrcMismatchError, Gap, Gauge, GaugeCountError,
-    LogError, LogMetadata, MissingTopicError, NotMcapError, StrainLogWriter, TimestampError,
-    TruncatedLogError, export_topic_csv, log_info, open_log)
-from flexbearing.replay._proto import (
-    MESSAGE_CLASSES, PACKAGE, STRAIN_JSON_SCHEMA, file_descriptor_set_bytes, proto_text)
+from flexbearing.replay import _log  # private: monkeypatched (mcap's breakup_chunk as _log uses it)
+from flexbearing.replay import (
+    DEFAULT_SATURATION_STRAIN, STRAIN_LOG_JSON_SCHEMA as STRAIN_JSON_SCHEMA,
+    STRAIN_LOG_MESSAGES as MESSAGE_CLASSES, STRAIN_LOG_PROTO_PACKAGE as PACKAGE, CorruptLogError,
+    CrcMismatchError, Gap, Gauge, GaugeCountError, LogError, LogMetadata, MissingTopicError, NotMcapError,
+    StrainLogWriter, TimestampError, TruncatedLogError, export_topic_csv, log_info, open_log,
+    strain_log_descriptor_set as file_descriptor_set_bytes, strain_log_proto_text as proto_text)
 
 FS = 2000.0
 T = 1.0 / FS

@@ -4,19 +4,18 @@ Layouts are subsets of the ring-model FE study's 8 gauges (outboard/inboard × 0
 paper's rig case 1, 1000 rpm (19 samples per ball pass at 2 kHz), 1 µε, M = 6 (docs/observability.md).
 """
 
-import argparse
 import json
 
 import numpy as np
 import pytest
 
-from flexbearing.model import _observability as obs
-from flexbearing.model._flexible import solve_flexible
-from flexbearing.model._measurement import StrainMeasurement
-from flexbearing.model._strain import StrainModel
-from flexbearing.replay import _cli_observability as cli
+from flexbearing.model import (
+    LOAD_UNITS, StrainMeasurement, StrainModel, analyse_observability, cage_phases, crlb_from_fisher,
+    fisher_information, observability, phases_per_ball_pass, sign_separation, solve_flexible)
+from flexbearing.replay import RIG_CASE_1_LOADS, layout_measurement, read_layout
+from flexbearing.replay.cli import build_parser
 
-F_RIG1 = cli.RIG_CASE_1
+F_RIG1 = RIG_CASE_1_LOADS
 OUTBOARD = [0, 1, 2, 3]
 AZ0 = [0, 4]
 #: The one-azimuth layout must be at least this much worse conditioned than the default (two orders of
@@ -28,7 +27,7 @@ DEGENERATE_FACTOR = 100.0
 
 
 def _run(fe, idx, **kw):
-    return obs.observability(cli.layout_measurement(fe, idx, 6), F_RIG1, **kw)
+    return observability(layout_measurement(fe, idx, 6), F_RIG1, **kw)
 
 
 @pytest.fixture(scope="module")
@@ -38,11 +37,11 @@ def default(ring_fe):
 
 def test_samples_per_ball_pass():
     # physics notes: about 19 samples per ball pass at 1000 rpm and 2 kHz (cage ratio 0.4222 to 0.4238)
-    assert obs.phases_per_ball_pass(1000.0, 0.4238, 15) == 19
-    assert obs.phases_per_ball_pass(1000.0, 0.4222, 15) == 19
-    assert obs.phases_per_ball_pass(500.0, 0.4238, 15) == 38
+    assert phases_per_ball_pass(1000.0, 0.4238, 15) == 19
+    assert phases_per_ball_pass(1000.0, 0.4222, 15) == 19
+    assert phases_per_ball_pass(500.0, 0.4238, 15) == 38
     with pytest.raises(ValueError, match="speed"):
-        obs.phases_per_ball_pass(0.0, 0.42, 15)
+        phases_per_ball_pass(0.0, 0.42, 15)
 
 
 def test_default_layout_observes_all_five_loads(default):
@@ -58,8 +57,8 @@ def test_default_layout_observes_all_five_loads(default):
 
 def test_load_information_matches_finite_differences_of_the_loads(ring_fe, default):
     """Oracle: ∂h/∂F by solving the flexible model at perturbed loads, per phase, instead of J K⁻¹."""
-    meas = cli.layout_measurement(ring_fe, range(8), 6)
-    theta = obs.cage_phases(default.n_phases, 15)
+    meas = layout_measurement(ring_fe, range(8), 6)
+    theta = cage_phases(default.n_phases, 15)
     cage = np.repeat(theta[:, None], 2, axis=1)
     steps = np.array([5.0, 5.0, 5.0, 0.5, 0.5])  # [N, N m]
     cols = []
@@ -70,15 +69,15 @@ def test_load_information_matches_finite_differences_of_the_loads(ring_fe, defau
                                    cage)[0].displacement, theta) for s in (1, -1)]
         cols.append((y[0] - y[1]) / (2 * steps[i]))
     A = np.stack(cols, axis=-1)  # (n, n_g, 5) [m/m per N, N m]
-    I_F = obs.fisher_information(A, 1e-6, obs.LOAD_UNITS)
-    np.testing.assert_allclose(obs.crlb_from_fisher(I_F), default.crlb_period, rtol=2e-3)
+    I_F = fisher_information(A, 1e-6, LOAD_UNITS)
+    np.testing.assert_allclose(crlb_from_fisher(I_F), default.crlb_period, rtol=2e-3)
     # the single-stiffness form of the brief, I_F = K⁻ᵀ I_δ K⁻¹ with K at phase 0, is close but not exact
-    from flexbearing.model._flexible import flexible_stiffness
+    from flexbearing.model import flexible_stiffness
 
     d0 = solve_flexible(meas.balls, meas.ring, F_RIG1)[0].displacement
     K0 = flexible_stiffness(meas.balls, meas.ring, d0)[1]
     Kinv = np.linalg.inv(K0) * 1e6  # [µm/N]: I_δ is per µm², µrad²
-    c0 = obs.crlb_from_fisher(Kinv.T @ default.fisher_delta @ Kinv)
+    c0 = crlb_from_fisher(Kinv.T @ default.fisher_delta @ Kinv)
     np.testing.assert_allclose(c0, default.crlb_period, rtol=0.1)
 
 
@@ -106,10 +105,10 @@ def test_single_row_layout_sees_both_rows_through_the_ring(ring_fe, default):
     assert np.abs(G[1]).max() > 0.8 * np.abs(G[0]).max()
     own_row = G.copy()
     own_row[1] = 0.0
-    full = cli.layout_measurement(ring_fe, OUTBOARD, 6)
+    full = layout_measurement(ring_fe, OUTBOARD, 6)
     masked = StrainMeasurement(full.balls, full.ring,
                                StrainModel(ring_fe.strain_azimuth, own_row, full.strain.layout))
-    m = obs.observability(masked, F_RIG1)
+    m = observability(masked, F_RIG1)
     # the notes' near-collinearity: relative singular values 2.7e-6 and 2.1e-7 (rank 4 at 1e-6; the
     # tilt pair at and below the default's smallest, 1.2e-5), condition number 56 × the default's
     assert m.rank < 5
@@ -125,16 +124,16 @@ def test_crlb_scales_with_noise_and_duration(ring_fe, default):
     np.testing.assert_allclose(default.crlb_1s, default.crlb_period * np.sqrt(19 / 2000), rtol=1e-12)
     np.testing.assert_allclose(default.crlb(4.0), default.crlb_1s / 2, rtol=1e-12)
     # information adds over independent periods: stacking the same period twice divides by √2
-    meas = cli.layout_measurement(ring_fe, range(8), 6)
-    theta = obs.cage_phases(19, 15)
+    meas = layout_measurement(ring_fe, range(8), 6)
+    theta = cage_phases(19, 15)
     cage = np.repeat(theta[:, None], 2, axis=1)
-    from flexbearing.model._flexible import flexible_stiffness
+    from flexbearing.model import flexible_stiffness
 
     d = solve_flexible(meas.balls, meas.ring, np.broadcast_to(F_RIG1, (19, 5)), cage)[0].displacement
     J = meas.jacobian(d, theta)
     K = flexible_stiffness(meas.balls, meas.ring, d, cage)[1]
-    one = obs.analyse(J, K)
-    two = obs.analyse(np.concatenate([J, J]), np.concatenate([K, K]))
+    one = analyse_observability(J, K)
+    two = analyse_observability(np.concatenate([J, J]), np.concatenate([K, K]))
     np.testing.assert_allclose(one.crlb_period, default.crlb_period, rtol=1e-12)
     np.testing.assert_allclose(two.crlb_period, one.crlb_period / np.sqrt(2), rtol=1e-10)
 
@@ -142,19 +141,13 @@ def test_crlb_scales_with_noise_and_duration(ring_fe, default):
 def test_crlb_of_a_null_direction_is_infinite():
     J = np.zeros((3, 4, 5))
     J[:, :, :4] = np.random.default_rng(0).normal(size=(3, 4, 4)) * 1e-3
-    o = obs.analyse(J, np.eye(5) * 1e8)
+    o = analyse_observability(J, np.eye(5) * 1e8)
     assert o.rank == 4 and o.condition_number == np.inf
     assert np.isinf(o.crlb_period[4]) and np.all(np.isfinite(o.crlb_period[:4]))
 
 
-def _parser():
-    p = argparse.ArgumentParser(prog="flexbearing")
-    cli.add_subcommand(p.add_subparsers(dest="command"))
-    return p
-
-
 def _cli(*argv):
-    args = _parser().parse_args(["observability", *argv])
+    args = build_parser().parse_args(["observability", *argv])
     return args.handler(args)
 
 
@@ -166,9 +159,9 @@ def _layout(tmp_path, gauges, name="layout.toml"):
 
 def test_layout_file_selects_fe_gauges(ring_fe, tmp_path):
     path = _layout(tmp_path, [(0, "outboard"), (360, "inboard")])
-    assert cli.read_layout(path, ring_fe) == [0, 4]
+    assert read_layout(path, ring_fe) == [0, 4]
     path = _layout(tmp_path, [(270.0, "outboard"), (-90, "inboard"), (90, "outboard")])
-    assert cli.read_layout(path, ring_fe) == [3, 7, 1]
+    assert read_layout(path, ring_fe) == [3, 7, 1]
 
 
 def test_unknown_gauge_in_layout_is_a_clear_error(ring_fe, tmp_path):
@@ -180,10 +173,10 @@ def test_unknown_gauge_in_layout_is_a_clear_error(ring_fe, tmp_path):
     assert "new FE study" in msg and "outboard@0" in msg  # says why, and lists the available gauges
     path = _layout(tmp_path, [(0, "middle")], "bad-row.toml")
     with pytest.raises(ValueError, match=r"bad-row\.toml: gauges\[0\].*middle@0.*unknown row"):
-        cli.read_layout(path, ring_fe)
+        read_layout(path, ring_fe)
     path = _layout(tmp_path, [(0, "outboard"), (0, "outboard")], "twice.toml")
     with pytest.raises(ValueError, match="listed twice"):
-        cli.read_layout(path, ring_fe)
+        read_layout(path, ring_fe)
 
 
 def test_unknown_gauge_exit_code_through_main(ring_fe, tmp_path, capsys):
@@ -225,7 +218,7 @@ STEPS_AMP = [4000.0, 3000.0, 4000.0, 1500.0, 1500.0]
 
 @pytest.fixture(scope="module")
 def signs(ring_fe):
-    return obs.sign_separation(cli.layout_measurement(ring_fe, range(8), 6), STEPS_BASE, STEPS_AMP)
+    return sign_separation(layout_measurement(ring_fe, range(8), 6), STEPS_BASE, STEPS_AMP)
 
 
 def test_sign_test_moments_are_nearly_even_forces_odd(signs):
@@ -284,11 +277,11 @@ def test_sign_test_on_a_linear_model(monkeypatch):
     c = rng.normal(size=G)
     meas = _LinearGauges(A0 * 1e-9, A1 * 1e-9, c * 1e-6)
     amp = np.array([1000.0, 1000.0, 1000.0, 100.0, 100.0])
-    s = obs.sign_separation(meas, np.zeros(5), amp, n_phases=10, row_offsets=(0.0, 0.5))
+    s = sign_separation(meas, np.zeros(5), amp, n_phases=10, row_offsets=(0.0, 0.5))
     assert s.n_samples == 20 and s.n_gauges == G
     assert s.residual_rms[4] < 1e-6 * s.raw_rms[4] and s.raw_rms[4] > 0
     # independent fit for Fx: columns of the other loads and the offsets over the same samples
-    th = np.concatenate([obs.cage_phases(10, 15)] * 2)
+    th = np.concatenate([cage_phases(10, 15)] * 2)
     A = (A0[None] + A1[None] * np.cos(15 * th)[:, None, None]) * 1e-9  # (n, G, 5)
     r = (2 * amp[0] * A[:, :, 0]).ravel()
     cols = [A[:, :, l].ravel() for l in (1, 2, 3, 4)] + [np.tile(np.eye(G)[g], th.size) for g in range(G)]
@@ -302,15 +295,15 @@ def test_sign_test_on_a_linear_model(monkeypatch):
 
 
 def test_sign_test_errors(ring_fe):
-    meas = cli.layout_measurement(ring_fe, range(8), 0)
+    meas = layout_measurement(ring_fe, range(8), 0)
     with pytest.raises(ValueError, match="loads"):
-        obs.sign_separation(meas, [1.0, 2.0])
+        sign_separation(meas, [1.0, 2.0])
     with pytest.raises(ValueError, match="amplitudes"):
-        obs.sign_separation(meas, STEPS_BASE, [1.0, 0.0, 1.0, 1.0, 1.0])
+        sign_separation(meas, STEPS_BASE, [1.0, 0.0, 1.0, 1.0, 1.0])
     for kw, name in (({"noise": 0.0}, "noise"), ({"chi2": -1.0}, "chi2"), ({"sample_rate": 0.0}, "sample_rate"),
                      ({"n_phases": 0}, "n_phases"), ({"row_offsets": ()}, "row_offsets")):
         with pytest.raises(ValueError, match=f"^{name}"):
-            obs.sign_separation(meas, STEPS_BASE, **kw)
+            sign_separation(meas, STEPS_BASE, **kw)
 
 
 def test_cli_signs(ring_fe, capsys):

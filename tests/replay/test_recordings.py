@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexbearing.replay._log import log_info, open_log
+from flexbearing.replay import log_info, open_log
 from flexbearing.replay.cli import main
 
 REC = Path(__file__).resolve().parents[2] / "recordings"

@@ -50,7 +50,7 @@ def test_json_contract(replayed):
 
 
 def test_estimates_files(replayed):
-    from flexbearing.replay._estimates import read_estimates
+    from flexbearing.replay import read_estimates
 
     res, est, csv_path = replayed
     d = read_estimates(est)
@@ -69,7 +69,7 @@ def test_estimates_files(replayed):
 def test_model_error_allowance(replayed, tmp_path, capsys):
     """The reported σ is the filter's and the model-error allowance in quadrature; the estimates do not
     change; a zero allowance reports the filter's own σ."""
-    from flexbearing.replay._replay import MODEL_ERROR_LOADS
+    from flexbearing.replay import MODEL_ERROR_LOADS
 
     res, _, csv_path = replayed
     assert res["model_error_loads"] == list(MODEL_ERROR_LOADS)
@@ -92,8 +92,8 @@ def test_model_error_allowance(replayed, tmp_path, capsys):
 @pytest.mark.parametrize("value, msg", [("[1, 2, 3, 4]", "expected 5 values"), ("[1, 2, 3, 4, -1]", ">= 0"),
                                         ('"big"', "list of 5 numbers"), ("[1, 2, 3, 4, true]", "list of 5")])
 def test_model_error_allowance_errors(tmp_path, value, msg):
-    from flexbearing.replay._config import ConfigError
-    from flexbearing.replay._replay import load_replay_config
+    from flexbearing.model import ConfigError
+    from flexbearing.replay import load_replay_config
 
     cfg = tmp_path / "bad.toml"
     cfg.write_text(f"[replay]\nmodel_error_loads = {value}\n")
@@ -104,8 +104,7 @@ def test_model_error_allowance_errors(tmp_path, value, msg):
 def test_truth_is_never_read(replayed, tmp_path):
     """A copy of the log without the truth topics gives the same estimates, and the accuracy recomputed from
     --csv against `log export` equals the replay's own report."""
-    from flexbearing.replay._accuracy import accuracy_from_csv
-    from flexbearing.replay._log import open_log
+    from flexbearing.replay import accuracy_from_csv, open_log
 
     res, _, csv_path = replayed
     bare = tmp_path / "bare.mcap"

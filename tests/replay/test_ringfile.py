@@ -5,16 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flexbearing.replay._cli_ring import DEFAULT_K, DEFAULT_M
-from flexbearing.replay._ringfile import (
-    FEResults,
-    RingFileError,
-    default_ring_model,
-    load_fe_results,
-    load_ring_model,
-    save_fe_results,
-    save_ring_model,
-)
+from flexbearing.replay import (
+    DEFAULT_RING_ORDER as DEFAULT_K, DEFAULT_RING_SHAPES as DEFAULT_M, RingFileError,
+    default_ring_model, load_fe_results, load_ring_model, save_fe_results, save_ring_model)
 from flexbearing.replay.cli import main
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "docs" / "examples" / "fe-example.npz"
@@ -59,7 +52,7 @@ def test_example_file_fits():
     fe = load_fe_results(EXAMPLE)
     rm = fe.fit(4, 8)
     assert rm.coef.shape == (2, 1, 9, 17)
-    from flexbearing.model._ring import shapes
+    from flexbearing.model import shapes
 
     th = rm.theta(np.zeros(fe.load_azimuth.size, int), fe.load_azimuth)[:, 0]
     u = th @ shapes(fe.profile_azimuth, 4, True).T * np.cos(fe.load_angle[0])

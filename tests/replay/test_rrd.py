@@ -52,7 +52,7 @@ def _cli(argv) -> tuple[int, str]:
 
 @pytest.fixture(scope="module")
 def ukf(fe_cache):
-    from flexbearing.replay._replay import ReplayConfig, build_ukf
+    from flexbearing.replay import ReplayConfig, build_ukf
 
     return build_ukf(ReplayConfig())
 
@@ -60,9 +60,7 @@ def ukf(fe_cache):
 @pytest.fixture(scope="module")
 def recorded(ukf, tmp_path_factory):
     """The first T_END s of rig-case-1 replayed by the UKF into a recording; the chunks kept as well."""
-    from flexbearing.replay._inspect import read_recording
-    from flexbearing.replay._replay import ReplayConfig, replay
-    from flexbearing.replay._rrd import RecordingWriter
+    from flexbearing.replay import RecordingWriter, ReplayConfig, read_recording, replay
 
     out = tmp_path_factory.mktemp("rrd") / "x.rrd"
     chunks = []
@@ -77,7 +75,7 @@ def _cat(chunks, name):
 
 
 def _values(rr_, entity):
-    from flexbearing.replay._inspect import entity_values
+    from flexbearing.replay import entity_values
 
     header, rows = entity_values(rr_, entity)
     return header, rows
@@ -120,7 +118,7 @@ def test_cli_replay_rrd_then_inspect_json(ukf, tmp_path):
 
 def test_recording_range_equals_log_duration(recorded):
     out, chunks, res, rr_, _ = recorded
-    from flexbearing.replay._inspect import summary
+    from flexbearing.replay import recording_summary as summary
 
     doc = summary(rr_)
     t = _cat(chunks, "t")
@@ -182,8 +180,7 @@ def test_strain_measured_and_predicted_against_numpy_oracle(recorded, ukf):
 
 
 def test_element_loads_and_deformation_against_flexible_model(recorded, ukf):
-    from flexbearing.model._flexible import flexible_state
-    from flexbearing.model._ring import shapes
+    from flexbearing.model import flexible_state, shapes
 
     out, chunks, _, rr_, rec = recorded
     meas = ukf.measurement
@@ -222,7 +219,7 @@ def test_element_loads_and_deformation_against_flexible_model(recorded, ukf):
 
 
 def test_truth_element_loads_from_the_log(recorded):
-    from flexbearing.replay._log import open_log
+    from flexbearing.replay import open_log
 
     _, _, _, rr_, _ = recorded
     with open_log(LOG) as lg:
@@ -235,13 +232,13 @@ def test_truth_element_loads_from_the_log(recorded):
 
 
 def _props(rr_):
-    from flexbearing.replay._inspect import properties
+    from flexbearing.replay import recording_properties as properties
 
     return properties(rr_)
 
 
 def test_properties(recorded, ukf):
-    from flexbearing.replay._replay import file_sha256
+    from flexbearing.replay import file_sha256
 
     _, _, _, rr_, _ = recorded
     p = _props(rr_)
@@ -270,9 +267,8 @@ def test_verify_passes_and_catches_truncation(recorded, tmp_path):
 def test_two_runs_one_recording_own_measurement(recorded, tmp_path):
     """The same chunks into two runs, the second with the rigid model (M = 0): its raceway is the nominal
     circle (u_r = 0) while the flexible run's is deformed; the measured strain shows once."""
-    from flexbearing.model._measurement import StrainMeasurement
-    from flexbearing.replay._inspect import read_recording, summary
-    from flexbearing.replay._rrd import RecordingWriter
+    from flexbearing.model import StrainMeasurement
+    from flexbearing.replay import RecordingWriter, read_recording, recording_summary as summary
 
     _, chunks, _, _, rec0 = recorded
     flex = rec0.measurement
@@ -298,7 +294,7 @@ def test_two_runs_one_recording_own_measurement(recorded, tmp_path):
     assert np.ptp(r["flex"]) > 1e-4  # 500 × µm
     assert _props(rr_)["display"]["exaggeration"] == 500.0
     # the measured strain is visible in the first run's series only
-    from flexbearing.replay._inspect import entity_values
+    from flexbearing.replay import entity_values
 
     vis = {}
     for lab in ("flex", "rigid"):
@@ -322,7 +318,7 @@ def test_cli_both_estimators(ukf, tmp_path):
     doc = json.loads(text)
     assert [r["estimator"] for r in doc["runs"]] == ["ukf", "mhe"]
     assert (tmp_path / "est.ukf.mcap").exists() and (tmp_path / "est.mhe.mcap").exists() and not est.exists()
-    from flexbearing.replay._inspect import read_recording, summary
+    from flexbearing.replay import read_recording, recording_summary as summary
 
     s = summary(read_recording(out))
     counts = {e["path"]: e["count"] for e in s["entities"]}
@@ -337,7 +333,7 @@ def test_cli_both_estimators(ukf, tmp_path):
 # atomic writes, bad input, damaged files
 # ---------------------------------------------------------------------------------------------------
 def test_exception_keeps_old_file_and_leaves_no_partial(recorded, tmp_path):
-    from flexbearing.replay._rrd import RecordingWriter
+    from flexbearing.replay import RecordingWriter
 
     _, chunks, _, _, rec0 = recorded
     out = tmp_path / "keep.rrd"
@@ -351,7 +347,7 @@ def test_exception_keeps_old_file_and_leaves_no_partial(recorded, tmp_path):
 
 
 def test_bad_chunks_and_arguments(recorded, tmp_path):
-    from flexbearing.replay._rrd import RecordingWriter
+    from flexbearing.replay import RecordingWriter
 
     _, chunks, _, _, rec0 = recorded
     out = tmp_path / "bad.rrd"
@@ -380,7 +376,7 @@ def test_bad_chunks_and_arguments(recorded, tmp_path):
 
 
 def test_rerun_off_is_a_clear_error(recorded, tmp_path, monkeypatch):
-    from flexbearing.replay._rrd import RecordingWriter
+    from flexbearing.replay import RecordingWriter
 
     monkeypatch.setenv("RERUN", "off")
     with pytest.raises(ValueError, match="RERUN=off"):

@@ -3,7 +3,6 @@ anti-alias filter, faults, the reduced twin, capacity, cage kinematics and the p
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import types
@@ -11,26 +10,11 @@ import types
 import numpy as np
 import pytest
 
-from flexbearing.model import ball_set, capacity, solve_rigid
-from flexbearing.model._flexible import solve_flexible
-from flexbearing.model._kinematics import loaded_cage_ratio
-from flexbearing.model._reference import solve_reference
-from flexbearing.replay._log import open_log
-from flexbearing.replay._simulate import (
-    SCENARIOS,
-    AntiAlias,
-    CapacityError,
-    DeviationSpec,
-    Scenario,
-    SensorSpec,
-    SimSettings,
-    _Truth,
-    draw_deviations,
-    draw_sensor,
-    shortcut_error,
-    simulate,
-    slip_function,
-)
+from flexbearing.model import (
+    ball_set, capacity, loaded_cage_ratio, solve_flexible, solve_reference, solve_rigid)
+from flexbearing.replay import (
+    SCENARIOS, AntiAlias, CapacityError, DeviatedBearing, DeviationSpec, Scenario, SensorSpec,
+    SimSettings, draw_deviations, draw_sensor, open_log, shortcut_error, simulate, slip_function)
 
 FS = 2000.0
 UE = 1e-6
@@ -229,7 +213,7 @@ def test_reduced_truth_reproduces_the_estimator_model(truth_models, tmp_path):
     assert np.sqrt(np.mean(d ** 2)) == pytest.approx(UE, rel=0.1)
     # nominal cage ratio, no slip
     w = noisy.arrays["shaft_speed"]
-    from flexbearing.model._kinematics import nominal_cage_ratio
+    from flexbearing.model import nominal_cage_ratio
     np.testing.assert_allclose(noisy.arrays["cage_rate"][:, 0], nominal_cage_ratio(truth_models.bearing.rows[0]) * w)
 
 
@@ -275,7 +259,7 @@ def test_cage_follows_loaded_ratio_within_slip(truth_models, rig):
     dev = draw_deviations(DeviationSpec(), np.random.default_rng(np.random.SeedSequence(7).spawn(6)[0]), 8,
                           truth_models.gauge_radius)
     assert dev.to_dict() == res.deviations
-    tr = _Truth(truth_models, dev, SimSettings())
+    tr = DeviatedBearing(truth_models, dev, SimSettings())
     F = SCENARIOS["rig-case-1"].loads(np.zeros(1), 1.0)[0]
     cage = np.linspace(0, 2 * np.pi / 15, 8, endpoint=False)[:, None] + np.zeros(2)
     _, ref = solve_reference(tr.balls, tr.race, np.broadcast_to(F, (8, 5)), cage)
@@ -310,13 +294,14 @@ def test_phase_grid_matches_direct_solve(truth_models):
 
 
 def test_cli_list_and_run(truth_models, tmp_path, monkeypatch, capsys):
-    from flexbearing.replay import _cli_simulate
+    from flexbearing.replay.cli import build_parser
 
+    parser = build_parser()
+    # the sub-command imports the FE bundle when it runs: stand in the session's truth models for it (there
+    # is no public hook; this patches the private module by name in sys.modules)
     fake = types.ModuleType("flexbearing.replay._truth")
     fake.default_truth_models = lambda: truth_models
     monkeypatch.setitem(sys.modules, "flexbearing.replay._truth", fake)
-    parser = argparse.ArgumentParser()
-    _cli_simulate.add_subcommand(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["simulate", "--list"])
     assert args.handler(args) == 0
     lines = capsys.readouterr().out.strip().splitlines()

@@ -2,7 +2,6 @@
 
 import json
 
-import numpy as np
 import pytest
 
 from flexbearing.replay.cli import main
