@@ -16,8 +16,8 @@ from flexbearing import __version__
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every sub-command registered."""
-    from . import (_cli_bench, _cli_calibrate, _cli_compare, _cli_consistency, _cli_demo, _cli_inspect,
-                   _cli_observability, _cli_replay, _cli_ring, _cli_simulate, _cli_solve, _log_cli)
+    from .commands import (_cli_bench, _cli_calibrate, _cli_compare, _cli_consistency, _cli_demo, _cli_inspect,
+                           _cli_observability, _cli_replay, _cli_ring, _cli_simulate, _cli_solve, _log_cli)
 
     parser = argparse.ArgumentParser(
         prog="flexbearing",

@@ -77,8 +77,8 @@ ALLOWED = {"model": set(), "estimator": {"model"}, "replay": {"model", "estimato
 #: Private imports across packages that stay, each with its reason: tests that monkeypatch an attribute of a
 #: private module which the code reads from that module (patching the public name would not reach it).
 PRIVATE_EXCEPTIONS = {
-    ("tests/replay/test_log.py", "flexbearing.replay._log"): "monkeypatches mcap's breakup_chunk as _log calls it",
-    ("tests/replay/test_compare.py", "flexbearing.replay._cli_demo"): "monkeypatches _cli_demo._writable",
+    ("tests/replay/test_log.py", "flexbearing.replay.formats._log"): "monkeypatches mcap's breakup_chunk as _log calls it",
+    ("tests/replay/test_compare.py", "flexbearing.replay.commands._cli_demo"): "monkeypatches _cli_demo._writable",
     ("tests/replay/test_observability.py", "flexbearing.model._flexible"):
         "monkeypatches solve_flexible as model/_observability imports it",
     ("benchmarks/bench_fast_h.py", "flexbearing.estimator._fast_h"): "counts the numba kernel's signatures",
@@ -322,3 +322,28 @@ def test_top_level_and_command_line_import_lightly():
             "('numba', 'casadi', 'rerun', 'mcap', 'skfem', 'scipy', 'matplotlib', 'pandas')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+#: replay/'s sub-packages by concern, each using only those before it (replay/_progress.py is shared).
+REPLAY_ORDER = ("formats", "simulator", "pipeline", "views", "commands")
+
+
+def test_replay_subpackages_depend_downwards():
+    """formats <- simulator <- pipeline <- views <- commands: a sub-package imports (also inside functions) only
+    the sub-packages before it, never one after it."""
+    import ast
+
+    bad = []
+    for i, sub in enumerate(REPLAY_ORDER):
+        for f in sorted((ROOT / "replay" / sub).glob("*.py")):
+            for node in ast.walk(ast.parse(f.read_text())):
+                if isinstance(node, ast.ImportFrom) and node.level == 2 and node.module:
+                    other = node.module.split(".")[0]
+                    if other in REPLAY_ORDER and REPLAY_ORDER.index(other) > i:
+                        bad.append(f"{f.relative_to(ROOT)}:{node.lineno} imports replay.{node.module}")
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and (node.module or "").startswith(
+                        "flexbearing.replay."):
+                    bad.append(f"{f.relative_to(ROOT)}:{node.lineno} imports {node.module} absolutely")
+    assert not bad, "\n".join(bad)
+    on_disk = {p.name for p in (ROOT / "replay").iterdir() if (p / "__init__.py").is_file()}
+    assert on_disk == set(REPLAY_ORDER)

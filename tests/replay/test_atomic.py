@@ -1,4 +1,4 @@
-"""The one atomic writer and JSON encoder (flexbearing.replay._atomic): permissions as a plain open() gives,
+"""The one atomic writer and JSON encoder (flexbearing.replay.formats._atomic): permissions as a plain open() gives,
 nothing partial left on an error, the target untouched until commit, no writing onto an input."""
 
 import json

@@ -121,7 +121,7 @@ def test_bad_input(tmp_path, capsys):
 
 def test_finding_the_sample_logs_and_the_output_folder(tmp_path, monkeypatch):
     from flexbearing.replay import find_sample_logs, output_base
-    from flexbearing.replay import _cli_demo  # private: monkeypatched below (no public hook for _writable)
+    from flexbearing.replay.commands import _cli_demo  # private: monkeypatched below (no public hook for _writable)
 
     with pytest.raises(FileNotFoundError, match="rig-case-1.mcap"):
         find_sample_logs([tmp_path / "nowhere"])

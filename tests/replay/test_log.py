@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 
-from flexbearing.replay import _log  # private: monkeypatched (mcap's breakup_chunk as _log uses it)
+from flexbearing.replay.formats import _log  # private: monkeypatched (mcap's breakup_chunk as _log uses it)
 from flexbearing.replay import (
     DEFAULT_SATURATION_STRAIN, STRAIN_LOG_JSON_SCHEMA as STRAIN_JSON_SCHEMA,
     STRAIN_LOG_MESSAGES as MESSAGE_CLASSES, STRAIN_LOG_PROTO_PACKAGE as PACKAGE, CorruptLogError,

@@ -310,7 +310,7 @@ def test_two_runs_one_recording_own_measurement(recorded, tmp_path):
 
 def test_cli_both_estimators(ukf, tmp_path):
     """--estimator both: the UKF, then the MHE, into one recording; per-run estimate files; {"runs": [...]}.
-    (Needs the MHE replay, flexbearing.replay._replay_mhe.)"""
+    (Needs the MHE replay.)"""
     out, est = tmp_path / "b.rrd", tmp_path / "est.mcap"
     code, text = _cli(["replay", str(LOG), "--estimator", "both", "--duration", "0.2", "--rrd", str(out),
                        "--out", str(est), "--json"])

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import AtomicFile
+from ..formats._atomic import AtomicFile
 
 __all__ = ["RecordingError", "Recording", "read_recording", "summary", "entity_values", "write_entity_csv",
            "format_summary"]

@@ -39,11 +39,11 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 def study(scenario, runs, duration, truth_model="reduced", config=None, keep=None, progress=None) -> dict:
     from scipy.stats import chi2
 
-    from ._accuracy import whiteness
-    from ._pipeline import EstimateStream
-    from ._replay import build_ukf, load_replay_config
-    from ._simulate import simulate
-    from ._truth import default_truth_models
+    from ..pipeline._accuracy import whiteness
+    from ..pipeline._pipeline import EstimateStream
+    from ..pipeline._replay import build_ukf, load_replay_config
+    from ..simulator._simulate import simulate
+    from ..simulator._truth import default_truth_models
 
     cfg = config or load_replay_config(None)
     ukf = build_ukf(cfg)
@@ -95,8 +95,8 @@ def study(scenario, runs, duration, truth_model="reduced", config=None, keep=Non
 
 
 def run(args) -> int:
-    from . import _progress
-    from ._replay import load_replay_config
+    from .. import _progress
+    from ..pipeline._replay import load_replay_config
 
     cfg = load_replay_config(args.config, args.shapes)
     if args.config is None and args.truth_model == "reduced":

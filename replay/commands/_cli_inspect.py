@@ -24,7 +24,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from ._inspect import format_summary, read_recording, summary, write_entity_csv
+    from ..views._inspect import format_summary, read_recording, summary, write_entity_csv
 
     if (args.entity is None) != (args.csv is None):
         raise ValueError("--entity and --csv go together: --entity PATH --csv FILE")

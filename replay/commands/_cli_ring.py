@@ -9,15 +9,15 @@ import numpy as np
 
 from flexbearing.model import ball_set, bearing_to_dict, hbu3
 
-from . import _progress
-from ._ringfile import default_ring_model, load_fe_results, save_fe_results, save_ring_model
+from .. import _progress
+from ..formats._ringfile import default_ring_model, load_fe_results, save_fe_results, save_ring_model
 
 #: Settings of the shipped ring model (replay/data/hbu3_ring.*): see docs/fe-study.md.
 DEFAULT_M, DEFAULT_K = 10, 24
 
 
 def _fe(args) -> int:
-    from . import _truth
+    from ..simulator import _truth
 
     with _progress.bar(5, "FE study") as b:
         cb = _progress.stage_callback(b)
@@ -76,7 +76,8 @@ def _fit(args) -> int:
 
 
 def _validate(args) -> int:
-    from . import _truth, _validate
+    from ..simulator import _truth
+    from ..pipeline import _validate
 
     balls = ball_set(hbu3())
     ring = default_ring_model()

@@ -28,7 +28,7 @@ _OUT_OF_SCOPE = ("a layout can only use the FE study's gauge positions; influenc
 
 def fe_gauge_names(fe) -> tuple[str, ...]:
     """Names ``row@azimuth_deg`` of the FE study's gauges, in the study's order."""
-    from ._truth import default_layout_from
+    from ..simulator._truth import default_layout_from
 
     return default_layout_from(fe.gauges).names
 
@@ -39,7 +39,7 @@ def read_layout(path, fe) -> list[int]:
     ``[[gauges]]`` tables with ``azimuth_deg`` (number) and ``row`` (row name). Any gauge that is not
     among the FE study's positions is an error naming the file and the gauge.
     """
-    from ._truth import default_layout_from
+    from ..simulator._truth import default_layout_from
 
     path = Path(path)
     try:
@@ -89,8 +89,8 @@ def layout_measurement(fe, idx, shapes: int, ring=None):
     """Measurement model of the FE gauges ``idx`` with the ring model truncated to ``shapes``."""
     from flexbearing.model import GaugeLayout, StrainMeasurement, StrainModel
 
-    from ._ringfile import default_ring_model
-    from ._truth import default_layout_from
+    from ..formats._ringfile import default_ring_model
+    from ..simulator._truth import default_layout_from
 
     full = default_layout_from(fe.gauges)
     i = np.asarray(idx, int)
@@ -200,7 +200,7 @@ def format_report(rep: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ._truth import ring_study
+    from ..simulator._truth import ring_study
 
     loads = loads_vector(args.load) if args.load else RIG_CASE_1.copy()
     if not args.speed > 0:

@@ -33,9 +33,9 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from flexbearing.estimator import CalibrationPrior
 
-    from . import _progress
-    from ._calibrate import calibrate, write_calibration
-    from ._replay import load_replay_config
+    from .. import _progress
+    from ..pipeline._calibrate import calibrate, write_calibration
+    from ..pipeline._replay import load_replay_config
 
     out = Path(args.out)
     if out.suffix.lower() != ".toml":

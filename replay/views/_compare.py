@@ -1,12 +1,12 @@
 """Estimators side by side on strain logs: accuracy, consistency and speed tables, plots, recordings.
 
 :func:`compare` replays every log through every requested run (estimator × ring shapes M) with the
-estimation pipeline (:class:`flexbearing.replay._pipeline.EstimateStream`), so each figure is exactly the
+estimation pipeline (:class:`flexbearing.replay.pipeline._pipeline.EstimateStream`), so each figure is exactly the
 replay's own summary, and returns a :class:`Comparison`: one record per run (the ``--json`` of ``flexbearing
 compare``) and one *overall* record per run over all logs. The comparison formats itself as a terminal table,
 Markdown and CSV; plots and Rerun recordings are written per log while its runs are in memory.
 
-Pooling over logs: each run's :class:`~flexbearing.replay._accuracy.LoadAccuracy` (the one scorer) is merged,
+Pooling over logs: each run's :class:`~flexbearing.replay.pipeline._accuracy.LoadAccuracy` (the one scorer) is merged,
 so the overall accuracy is exactly that of the concatenated samples after each log's burn-in. ANEES is pooled
 with the scored samples as weights, the average NIS with the number of samples; compute time is summed and the
 real-time factor is the total log time over the total wall time.
@@ -39,8 +39,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ._accuracy import FULL_SCALE, LOAD_NAMES, LoadAccuracy
-from ._atomic import AtomicFile, atomic_write
+from ..pipeline._accuracy import FULL_SCALE, LOAD_NAMES, LoadAccuracy
+from ..formats._atomic import AtomicFile, atomic_write
 
 log = logging.getLogger("flexbearing.replay.compare")
 
@@ -440,7 +440,7 @@ def _check_available(specs: Sequence[RunSpec], rrd: bool) -> None:
         raise CompareError("the MHE is not available in this installation (casadi is missing); run with "
                            "--estimators ukf")
     if rrd and not rrd_available():
-        raise CompareError("Rerun recordings are not available in this installation (flexbearing.replay._rrd "
+        raise CompareError("Rerun recordings are not available in this installation (flexbearing.replay.views._rrd "
                            "is missing); run without --rrd")
 
 
@@ -451,7 +451,7 @@ def mhe_available() -> bool:
 
 def rrd_available() -> bool:
     """True when the Rerun recording writer is installed."""
-    return importlib.util.find_spec("flexbearing.replay._rrd") is not None
+    return importlib.util.find_spec("flexbearing.replay.views._rrd") is not None
 
 
 class _Timed:
@@ -497,8 +497,8 @@ def _record(job: _LogJob, spec: RunSpec, res: dict, output_s: float = 0.0) -> di
 
 def _run_log(job: _LogJob, progress: Callable[[int, int, float], None] | None = None) -> tuple[list[dict], dict]:
     """Replay one log through every run; plots and recording; returns (run records, log record)."""
-    from ._pipeline import EstimateStream
-    from ._replay import build_ukf, load_replay_config
+    from ..pipeline._pipeline import EstimateStream
+    from ..pipeline._replay import build_ukf, load_replay_config
 
     base = load_replay_config(job.config)
     if job.warm_up:  # the MHE runs the UKF alongside: its warm-up covers both
@@ -609,8 +609,8 @@ def prepare(config=None, progress: bool = True, precompile_log=None, estimators:
     import multiprocessing as mp
     import threading
 
-    from . import _progress
-    from ._truth import estimator_strain_model
+    from .. import _progress
+    from ..simulator._truth import estimator_strain_model
 
     t0 = time.perf_counter()
     proc = None
@@ -677,9 +677,9 @@ def precompile(log_path, estimators: Sequence[str] = ("ukf",)) -> None:
     from flexbearing.estimator import BearingUKF
     from flexbearing.model import StrainMeasurement, ball_set, hbu3
 
-    from ._pipeline import replay
-    from ._replay import load_replay_config
-    from ._ringfile import default_ring_model
+    from ..pipeline._pipeline import replay
+    from ..pipeline._replay import load_replay_config
+    from ..formats._ringfile import default_ring_model
 
     cfg = load_replay_config(None)
     ring = default_ring_model().truncated(cfg.ukf.shapes, cfg.ukf.harmonics)
@@ -707,8 +707,8 @@ def warm_up(log_path, config=None, estimators: Sequence[str] = ("ukf",)) -> None
     """Replay the first few samples of ``log_path`` through each estimator not yet run in this process,
     untimed: the compiled kernels are loaded (compiled and cached on disk on a first run, about 30 s). The MHE
     replay runs the UKF too, so it warms both up."""
-    from ._pipeline import replay
-    from ._replay import load_replay_config
+    from ..pipeline._pipeline import replay
+    from ..pipeline._replay import load_replay_config
 
     cfg = load_replay_config(config)
     t_end = max(cfg.ukf.acquire_s, cfg.ukf.refine_s) + WARM_EXTRA_S
@@ -734,8 +734,8 @@ def compare(logs: Sequence[str | os.PathLike], *, estimators: Sequence[str] = ES
     ``jobs`` > 1 replays logs in that many processes. Raises :class:`CompareError` (a ValueError) for bad
     arguments, FileNotFoundError for a missing log.
     """
-    from . import _progress
-    from ._replay import load_replay_config
+    from .. import _progress
+    from ..pipeline._replay import load_replay_config
 
     t0 = time.perf_counter()
     paths = [Path(p) for p in logs]

@@ -22,7 +22,7 @@ import numpy as np
 
 from flexbearing.estimator import CalibrationData, CalibrationPrior, GaugeCalibration, fit_calibration
 
-from ._calfile import calibration_from_table, read_calibration, write_calibration
+from ..formats._calfile import calibration_from_table, read_calibration, write_calibration
 
 log = logging.getLogger("flexbearing.calibrate")
 
@@ -33,7 +33,7 @@ __all__ = ["calibrate", "calibrate_bearing", "calibration_from_table", "oracle_c
 def _gather(path: Path, config, ukf, stride: int, skip_s: float | None, progress=None):
     """The calibration samples of one log: every ``stride``-th sample the filter neither gated nor flagged, after
     ``skip_s`` (default: the replay's burn-in), with the known loads the estimation stream carries."""
-    from ._log import open_log
+    from ..formats._log import open_log
     from ._pipeline import EstimateStream
 
     with open_log(path, recover=config.recover) as lg:
@@ -132,7 +132,7 @@ def oracle_calibration(path, shapes: int = 6, sigma_dz: float = 10e-6) -> GaugeC
     ``flexbearing.truth`` metadata record) as a calibration: an oracle for studies (benchmarks/
     deviation_study.py, model_error_study.py), what a perfect calibration would give. The estimator itself
     never reads the truth record. ``sigma_dz`` [m]: the position σ written (the places are exact)."""
-    from ._log import open_log
+    from ..formats._log import open_log
 
     with open_log(path) as lg:
         meta = lg.read_metadata()

@@ -12,7 +12,7 @@ compare, bench, consistency and the recordings.
 
 When the log has truth topics (simulated logs and rigs with load cells; the estimators never read them),
 each chunk carries the truth and the NEES, and the run is scored by the one accuracy engine
-(:class:`~flexbearing.replay._accuracy.LoadAccuracy`, truth on the estimate's grid by ``truth_at``) after
+(:class:`~flexbearing.replay.pipeline._accuracy.LoadAccuracy`, truth on the estimate's grid by ``truth_at``) after
 the burn-in (``burn_in_revolutions`` cage revolutions at the first acquisition's speed). After the last
 chunk :attr:`EstimateStream.summary` is the dict that ``flexbearing replay --json`` prints.
 
@@ -34,8 +34,8 @@ import numpy as np
 from flexbearing.estimator import BearingMHE, BearingTracker, BearingUKF, GaugeCalibration, MHETracker
 
 from ._accuracy import LoadAccuracy, TruthStream, nees
-from ._estimates import EstimateChunk, csv_header
-from ._log import open_log
+from ..formats._estimates import EstimateChunk, csv_header
+from ..formats._log import open_log
 from ._replay import ReplayConfig, build_ukf, load_replay_config, with_calibration
 
 __all__ = ["Estimate", "EstimateStream", "estimate", "estimate_blocks", "replay", "resolve_inputs"]
@@ -394,8 +394,8 @@ def resolve_inputs(bearing, calibration, config, measurement, shapes=None):
     """(ReplayConfig, BearingUKF or None: ``build_ukf(config)``) for the API's arguments (:func:`estimate`)."""
     from flexbearing.model import Bearing, bearing_to_dict, hbu3
 
-    from ._calfile import read_calibration
-    from ._config import load_bearing
+    from ..formats._calfile import read_calibration
+    from ..formats._config import load_bearing
 
     if config is None or isinstance(config, (str, Path)):
         # a calibration file goes through the config reader, exactly as ``replay --calibration`` does

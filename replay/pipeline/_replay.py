@@ -18,7 +18,7 @@ import numpy as np
 from flexbearing.estimator import BearingMHEConfig, BearingUKF, BearingUKFConfig, GaugeCalibration
 from flexbearing.model import StrainMeasurement, StrainModel, ball_set, hbu3
 
-from ._calfile import calibration_from_table, read_calibration
+from ..formats._calfile import calibration_from_table, read_calibration
 
 
 log = logging.getLogger("flexbearing.replay")
@@ -76,7 +76,7 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None,
     --out``), which takes precedence over a ``[calibration]`` table of the config. With a calibration and
     no ``sigma0_position`` in ``[ukf]``, the gauge-position consider states get the calibration's
     posterior σ (:attr:`GaugeCalibration.position_sigma`) instead of the mounting tolerance."""
-    from ._config import ConfigError, read_toml
+    from ..formats._config import ConfigError, read_toml
 
     d = read_toml(path) if path is not None else {}
     bad = sorted(set(d) - {"ukf", "replay", "mhe", "calibration", "calibration_provenance"})
@@ -134,14 +134,14 @@ def with_calibration(config: ReplayConfig, cal, source: str = "", position_sigma
 def default_strain_model() -> StrainModel:
     """The estimator's strain observation model of the built-in gauge layout (direction-resolved, from the
     built-in FE study; computed once, then cached)."""
-    from . import _truth
+    from ..simulator import _truth
 
     return _truth.estimator_strain_model()
 
 
 def build_ukf(config: ReplayConfig = ReplayConfig()) -> BearingUKF:
     """The bearing UKF of the built-in HBU3 with the shipped ring model truncated to ``config.ukf.shapes``."""
-    from ._ringfile import default_ring_model
+    from ..formats._ringfile import default_ring_model
 
     M = config.ukf.shapes
     ring = default_ring_model()

@@ -3,7 +3,7 @@
 * :func:`truth_at` puts the truth on the estimate's time grid; :func:`load_accuracy` gives RMSE,
   normalised RMSE, bias, maximum error and 2σ coverage per load after a burn-in;
   :func:`accuracy_from_csv` does both from a ``CsvEstimateWriter`` file
-  (:mod:`flexbearing.replay._estimates`) and a ``flexbearing log export FILE --topic /truth/loads
+  (:mod:`flexbearing.replay.formats._estimates`) and a ``flexbearing log export FILE --topic /truth/loads
   --csv`` file.
 * Filter consistency (Bar-Shalom, Li and Kirubarajan, *Estimation with Applications to Tracking
   and Navigation*, §5.4): the normalised estimation error squared
@@ -472,7 +472,7 @@ def accuracy_from_csv(estimate_csv: str | os.PathLike, truth_csv: str | os.PathL
     Parameters
     ----------
     estimate_csv
-        A :class:`~flexbearing.replay._estimates.CsvEstimateWriter` file (columns ``t_s``,
+        A :class:`~flexbearing.replay.formats._estimates.CsvEstimateWriter` file (columns ``t_s``,
         ``Fx`` .. ``My``, ``sigma_Fx`` .. ``sigma_My`` are used).
     truth_csv
         ``flexbearing log export FILE --topic /truth/loads --csv OUT`` (``t_s,Fx,Fy,Fz,Mx,My``),

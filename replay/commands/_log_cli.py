@@ -1,6 +1,6 @@
 """``log info`` and ``log export`` subcommands (the main CLI calls :func:`add_subcommand`).
 
-Exit codes: 0 success, 1 the log cannot be read (:class:`~flexbearing.replay._log.LogError`) or
+Exit codes: 0 success, 1 the log cannot be read (:class:`~flexbearing.replay.formats._log.LogError`) or
 the output cannot be written, 2 usage errors (argparse).
 """
 
@@ -61,7 +61,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def cmd_log_strip(args) -> int:
-    from ._log import LogError, StrainLogWriter, open_log
+    from ..formats._log import LogError, StrainLogWriter, open_log
 
     try:
         with open_log(args.file) as lg:
@@ -118,7 +118,7 @@ def _num(x) -> str:
 
 def cmd_log_info(args) -> int:
     """Handler of ``log info``."""
-    from ._log import LogError, log_info
+    from ..formats._log import LogError, log_info
 
     try:
         d = log_info(args.file, recover=args.recover, validate_crcs=args.validate_crcs)
@@ -133,7 +133,7 @@ def cmd_log_info(args) -> int:
 
 def cmd_log_export(args) -> int:
     """Handler of ``log export``."""
-    from ._log import LogError, export_topic_csv
+    from ..formats._log import LogError, export_topic_csv
 
     try:
         rows = export_topic_csv(args.file, args.topic, args.csv, recover=args.recover)

@@ -29,7 +29,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from ._simulate import SCENARIOS, CapacityError, DeviationSpec, SimSettings, simulate
+    from ..simulator._simulate import SCENARIOS, CapacityError, DeviationSpec, SimSettings, simulate
 
     if args.list:
         width = max(len(n) for n in SCENARIOS)
@@ -43,9 +43,9 @@ def run(args) -> int:
     if args.scenario not in SCENARIOS:
         raise ValueError(f"--scenario: unknown {args.scenario!r}; use one of {', '.join(SCENARIOS)}")
     try:
-        from ._truth import default_truth_models
+        from ..simulator._truth import default_truth_models
     except ImportError as e:  # the lead's FE factory is not there yet
-        raise ValueError(f"no truth models available (flexbearing.replay._truth: {e})") from None
+        raise ValueError(f"no truth models available (flexbearing.replay.simulator._truth: {e})") from None
     settings = SimSettings()
     if args.nominal:
         settings = settings.replace(deviations=DeviationSpec.none())

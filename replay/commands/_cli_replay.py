@@ -18,8 +18,8 @@ import math
 from functools import partial
 from pathlib import Path
 
-from ._accuracy import LOAD_NAMES
-from ._atomic import json_default
+from ..pipeline._accuracy import LOAD_NAMES
+from ..formats._atomic import json_default
 
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
@@ -78,11 +78,11 @@ def _estimator_settings(cfg, label: str) -> dict:
 def run(args) -> int:
     import time
 
-    from . import _progress
-    from ._estimates import CsvEstimateWriter, EstimateWriter
-    from ._log import open_log
-    from ._pipeline import replay
-    from ._replay import build_ukf, file_sha256, load_replay_config
+    from .. import _progress
+    from ..formats._estimates import CsvEstimateWriter, EstimateWriter
+    from ..formats._log import open_log
+    from ..pipeline._pipeline import replay
+    from ..pipeline._replay import build_ukf, file_sha256, load_replay_config
 
     path = Path(args.file)
     if not path.exists():
@@ -108,7 +108,7 @@ def run(args) -> int:
     rec_info = None
     with contextlib.ExitStack() as stack:
         if args.rrd:
-            from ._rrd import RecordingWriter
+            from ..views._rrd import RecordingWriter
 
             props = {"replay": {"estimators": json.dumps(list(labels)), "shapes": cfg.ukf.shapes,
                                 "theta": cfg.theta, "recover": cfg.recover, "config_file": args.config or "",

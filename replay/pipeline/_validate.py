@@ -17,7 +17,7 @@ import numpy as np
 from flexbearing.model import (
     LOAD_NAMES, BallSet, RaceCompliance, RingModel, ball_state, solve_flexible, solve_reference, solve_rigid)
 
-from ._atomic import atomic_write
+from ..formats._atomic import atomic_write
 
 #: Table 3 (pure radial) and Table 4 (combined Fx, Fz, Mx) load cases [N, N m].
 CASES = (

@@ -52,7 +52,7 @@ def read_segment(log_path, n):
     """The first ``n`` + 200 samples of a log as arrays: (strain, valid, shaft speed, dt, sample rate)."""
     import numpy as np
 
-    from ._log import open_log
+    from ..formats._log import open_log
 
     with open_log(log_path) as lg:
         fs = lg.metadata.sample_rate_hz
@@ -86,7 +86,7 @@ def time_fast_path(ukf, z, v, w, dt, n, repeats: int = 3):
 def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
     from flexbearing.estimator import BearingUKFConfig, run_filterpy_reference
 
-    from ._replay import ReplayConfig, build_ukf
+    from ..pipeline._replay import ReplayConfig, build_ukf
 
     ukf = build_ukf(ReplayConfig(ukf=BearingUKFConfig(shapes=shapes, **BENCH_UKF), theta=theta))
     z, v, w, dt, fs = read_segment(log_path, n_fast)
@@ -115,8 +115,8 @@ def bench_mhe(log_path, shapes=6, n_samples=1000, solvers=("gn-rti", "gn-sqp", "
 
     from flexbearing.estimator import BearingMHE
 
-    from ._pipeline import replay
-    from ._replay import ReplayConfig, build_ukf
+    from ..pipeline._pipeline import replay
+    from ..pipeline._replay import ReplayConfig, build_ukf
 
     cfg = ReplayConfig()
     cfg = ReplayConfig(ukf=cfg.ukf.replace(shapes=shapes), mhe=cfg.mhe)
@@ -203,7 +203,7 @@ def build_hour_log(src, out, hours: float) -> int:
     the estimates meaningless; memory and speed are what it measures). Returns the number of samples."""
     import numpy as np
 
-    from ._log import StrainLogWriter, open_log
+    from ..formats._log import StrainLogWriter, open_log
 
     with open_log(src) as lg:
         meta = lg.metadata

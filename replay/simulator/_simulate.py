@@ -791,7 +791,7 @@ def simulate(bundle: TruthModels, scenario_name: str | Scenario, duration: float
     t_wall = time.perf_counter()
     writer = _Output(bundle, sc, T, seed, truth_model, s, out, sensor, n_out, keep_arrays)
     fault = _Faults(s.fault, rng["faults"], n_out, fs, n_g) if with_faults else None
-    from ._progress import bar
+    from .._progress import bar
     with bar(n_out, f"simulate {sc.name}", unit="sample") as pb:
         pb.disable = pb.disable or not progress
         try:
@@ -859,7 +859,7 @@ class _Output:
     """Writes chunks of output samples (and keeps them in memory when asked)."""
 
     def __init__(self, bundle, sc, T, seed, truth_model, s: SimSettings, out, sensor: Sensor, n_out, keep):
-        from ._log import Gauge, LogMetadata, StrainLogWriter
+        from ..formats._log import Gauge, LogMetadata, StrainLogWriter
 
         self.fs = s.sample_rate
         self.dec = max(1, int(s.element_load_decimation))
@@ -871,7 +871,7 @@ class _Output:
                              name=lay.names[g] if lay.names else f"g{g}") for g in range(lay.n))
         self.meta = LogMetadata(bearing=bundle.bearing.name, sample_rate_hz=self.fs, gauges=gauges,
                                 scenario=sc.name, seed=int(seed), truth_model=truth_model,
-                                extra={"simulator": "flexbearing.replay._simulate",
+                                extra={"simulator": "flexbearing.replay.simulator._simulate",
                                        "duration_s": repr(T),
                                        "scenario_description": sc.description,
                                        "truth_only": "the record 'flexbearing.truth' (deviations, sensor "

@@ -19,7 +19,7 @@ from flexbearing.model import (
     solve_rigid,
 )
 
-from ._config import load_bearing
+from ..formats._config import load_bearing
 
 _FORCE_UNITS = {"": 1.0, "n": 1.0, "kn": 1e3}
 _MOMENT_UNITS = {"": 1.0, "nm": 1.0, "n*m": 1.0, "n.m": 1.0, "knm": 1e3, "kn*m": 1e3, "kn.m": 1e3}
@@ -156,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"--shapes {args.shapes}: must be >= 0")
         if args.bearing and not args.ring:
             raise ValueError("--shapes with --bearing needs --ring RING (a ring model fitted for that bearing)")
-        from ._ringfile import default_ring_model, load_ring_model
+        from ..formats._ringfile import default_ring_model, load_ring_model
 
         ring = load_ring_model(args.ring) if args.ring else default_ring_model()
         if args.shapes > ring.M:

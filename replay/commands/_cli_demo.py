@@ -60,7 +60,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 def sample_log_dirs() -> list[Path]:
     """Where the sample logs are looked for, in order."""
-    dirs = [Path.cwd() / "recordings", Path(__file__).resolve().parent.parent / "recordings"]
+    dirs = [Path.cwd() / "recordings", Path(__file__).resolve().parents[2] / "recordings"]
     for scheme in (None, f"{os.name}_user"):
         try:
             data = sysconfig.get_path("data", scheme) if scheme else sysconfig.get_path("data")
@@ -112,7 +112,7 @@ def _relative(p) -> str:
 
 def run(args) -> int:
     from ._cli_compare import json_default
-    from ._compare import compare, mhe_available, rrd_available
+    from ..views._compare import compare, mhe_available, rrd_available
 
     logs = find_sample_logs()
     base = Path(args.out) if args.out else output_base()

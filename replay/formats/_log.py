@@ -1,7 +1,7 @@
 """The MCAP strain-log format: writer, streaming reader, bad-log handling, info and CSV export.
 
 The format is specified in ``docs/log-format.md``; the protobuf schema lives in
-:mod:`flexbearing.replay._proto`. In short:
+:mod:`flexbearing.replay.formats._proto`. In short:
 
 * ``/strain`` (``StrainBlock``) carries blocks of about 100 samples x ``n_gauges``; ``/shaft``
   (``ShaftBlock``) the shaft angle [rad] and speed [rad/s] per sample or per block; simulated logs

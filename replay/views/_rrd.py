@@ -1,7 +1,7 @@
 """Rerun recordings of a replay: estimates, truth, strain and the bearing geometry in one ``.rrd`` file.
 
 :class:`RecordingWriter` is a context manager; :meth:`RecordingWriter.sink` gives the callback that
-:func:`flexbearing.replay._replay.replay` calls with every :class:`EstimateChunk`, so one recording can
+:func:`flexbearing.replay.pipeline._replay.replay` calls with every :class:`EstimateChunk`, so one recording can
 hold several runs (``ukf`` and ``mhe`` of the same log, or two ring models)::
 
     with RecordingWriter("x.rrd", build_ukf(cfg).measurement, log_path="x.mcap") as rec:
@@ -101,7 +101,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._atomic import AtomicFile, AtomicWriter, json_default
+from ..formats._atomic import AtomicFile, AtomicWriter, json_default
 
 log = logging.getLogger("flexbearing.replay.rrd")
 
@@ -193,7 +193,7 @@ def _prop_value(v):
 def _read_topics(lg, topics, t_end):
     """Topics of an open log, each concatenated as ``StrainLog.read_topic`` would (times after the previous
     message's, below ``t_end``), in one pass over the file instead of one per topic."""
-    from ._log import TopicBlock, _rel_times
+    from ..formats._log import TopicBlock, _rel_times
 
     t0 = lg.time_origin_ns or 0
     hi = None if t_end is None else t0 + int(math.ceil(t_end * 1e9)) + 1
@@ -289,7 +289,7 @@ class _Sink:
             self.seconds += time.perf_counter() - t0
 
     def _add(self, chunk) -> None:
-        from ._estimates import _checked
+        from ..formats._estimates import _checked
 
         w = self.w
         w._check_open()
@@ -557,8 +557,8 @@ class RecordingWriter(AtomicWriter):
         return measurement, fast
 
     def _read_log(self):
-        from ._log import LogError, open_log
-        from ._replay import file_sha256
+        from ..formats._log import LogError, open_log
+        from ..pipeline._replay import file_sha256
 
         p = self.log_path
         if not p.is_file():
@@ -756,7 +756,7 @@ class RecordingWriter(AtomicWriter):
     def _write_truth(self):
         import rerun as rr
 
-        from ._log import LogError, open_log
+        from ..formats._log import LogError, open_log
 
         truth = [t for t in self.topics if t.startswith("/truth/")]
         if not truth:
@@ -896,7 +896,7 @@ class RecordingWriter(AtomicWriter):
         b = balls.bearing
         ring = self.measurement.ring
         self._send_prop("flexbearing", {"format": FORMAT_NAME, "format_version": FORMAT_VERSION,
-                                        "version": __version__, "writer": "flexbearing.replay._rrd"})
+                                        "version": __version__, "writer": "flexbearing.replay.views._rrd"})
         self._send_prop("source", {"log_path": str(self.log_path), "log_sha256": self.log_sha256,
                                    "sample_rate_hz": self.sample_rate_hz, "n_gauges": self.n_gauges,
                                    "time_origin_ns": self.time_origin_ns,

@@ -38,14 +38,14 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def json_default(v):
-    """JSON encoder fallback of ``--json`` (:func:`flexbearing.replay._atomic.json_default`, anything else as text)."""
-    from ._atomic import json_default as encode
+    """JSON encoder fallback of ``--json`` (:func:`flexbearing.replay.formats._atomic.json_default`, anything else as text)."""
+    from ..formats._atomic import json_default as encode
 
     return encode(v, fallback=str)
 
 
 def run(args) -> int:
-    from ._compare import _unique_stems, compare
+    from ..views._compare import _unique_stems, compare
 
     est = [e.strip() for e in args.estimators.split(",") if e.strip()]
     out = Path(args.out)

@@ -26,8 +26,8 @@ from flexbearing.model import (
     FESettings, FEStudy, GaugeLayout, RaceCompliance, RingGeometry, StrainModel, default_gauges, hbu3,
     hbu3_raceways, run_fe_study)
 
-from ._atomic import AtomicFile
-from ._ringfile import FEResults, load_fe_results, save_fe_results
+from ..formats._atomic import AtomicFile
+from ..formats._ringfile import FEResults, load_fe_results, save_fe_results
 
 log = logging.getLogger("flexbearing.replay.truth")
 
@@ -150,7 +150,7 @@ def default_truth_models(progress=None):
     the influence functions shifted in azimuth, and interpolated linearly between the gauge rows at
     z − 1 mm, z and z + 1 mm axially.
     """
-    from ._ringfile import default_ring_model
+    from ..formats._ringfile import default_ring_model
     from ._simulate import TruthModels
 
     bearing = hbu3()

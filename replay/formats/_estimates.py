@@ -10,7 +10,7 @@ MCAP layout
 -----------
 The schema is the file ``flexbearing/estimate/v1/estimate.proto`` (package
 ``flexbearing.estimate.v1``), stored as a serialized ``FileDescriptorSet`` (schema encoding
-``protobuf``) and built at run time like the strain-log schema (:mod:`flexbearing.replay._proto`).
+``protobuf``) and built at run time like the strain-log schema (:mod:`flexbearing.replay.formats._proto`).
 Every message is a block with the strain log's header: ``start_time_ns`` (= MCAP ``log_time`` =
 time of the first sample), ``sample_period_s`` (nominal), ``n_samples`` and
 ``sample_time_offset_ns``, which the writer always fills (estimate times need not be uniform)::
