@@ -19,7 +19,7 @@ This ``__init__`` is the package's entry point: other packages, tests and docs i
 """
 
 from ._bearing_mhe import BearingMHE, BearingMHEConfig, MHEChunkResult
-from ._bearing_ukf import BearingUKF, BearingUKFConfig, BlockResult, StateLayout, run_filterpy_reference
+from ._bearing_ukf import BearingUKF, BearingUKFConfig, BlockResult, StateLayout, UKFCounters, run_filterpy_reference
 from ._calibration import CalibrationData, CalibrationPrior, GaugeCalibration, fit_calibration
 from ._casadi_model import CasadiBearingModel
 from ._fast_h import FastStrainMeasurement
@@ -46,7 +46,7 @@ __all__ = [
     "update", "weighted_mean", "wrap_residual",
     "MHE", "MHEEstimate", "MHERun", "MHESettings", "run_mhe", "whitening",
     # the bearing estimators and their compiled models
-    "BearingUKF", "BearingUKFConfig", "BlockResult", "StateLayout", "run_filterpy_reference",
+    "BearingUKF", "BearingUKFConfig", "BlockResult", "StateLayout", "UKFCounters", "run_filterpy_reference",
     "BearingMHE", "BearingMHEConfig", "MHEChunkResult",
     "CasadiBearingModel", "FastStrainMeasurement", "tangent_batch",
     # trackers over a log's blocks: acquisition, re-acquisition after gaps, restarts

@@ -75,11 +75,12 @@ def time_fast_path(ukf, z, v, w, dt, n, repeats: int = 3):
     best = math.inf
     for _ in range(repeats):
         x, P, cw = ukf.initial(a.cage, a.loads, a.bias, a.delta)  # every run from the same filter state
-        ukf.counters[:] = 0
+        ukf.reset_counters()
         t0 = time.perf_counter()
         ukf.run_block(x, P, cw, z[:n], v[:n], w[:n], dt[:n])
         best = min(best, time.perf_counter() - t0)
-    steps = {"mean": float(ukf.counters[4] / n), "sigma_points": float(ukf.counters[5] / n)}
+    st = ukf.stats
+    steps = {"mean": st.mean_steps / n, "sigma_points": st.sigma_point_steps / n}
     return best / n * 1e6, steps, (x0, P0, cw0)
 
 

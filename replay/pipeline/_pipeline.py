@@ -31,7 +31,8 @@ from typing import Callable, Iterator
 
 import numpy as np
 
-from flexbearing.estimator import BearingMHE, BearingTracker, BearingUKF, GaugeCalibration, MHETracker
+from flexbearing.estimator import (BearingMHE, BearingTracker, BearingUKF, GaugeCalibration, MHETracker,
+                                   UKFCounters)
 
 from ._accuracy import LoadAccuracy, TruthStream, nees
 from ..formats._estimates import EstimateChunk, csv_header
@@ -230,7 +231,7 @@ class EstimateStream:
         st = tracker.stats
         n = score.n_samples
         dur = n * period
-        c = ukf.counters - c0
+        c = UKFCounters(*(int(v) for v in ukf.counters - c0))
         self._summary = {
             "log": str(path), "estimator": "ukf", "shapes": int(cfg.shapes), "n_samples": int(n),
             "duration_s": dur,
@@ -241,8 +242,8 @@ class EstimateStream:
             **score.fields(has_truth),
             "acquisitions": st.acquisitions, "gap_reacquisitions": st.gap_reacquisitions,
             "lost_restarts": st.lost_restarts, "unestimated_samples": st.unestimated_samples,
-            "n_sqrt_fallback": int(c[0]), "n_unconverged": int(c[1]), "maneuvers": int(c[3]),
-            "ambiguity_checks": int(c[6]), "ambiguity_switches": int(c[7]),
+            "n_sqrt_fallback": c.sqrt_fallbacks, "n_unconverged": c.unconverged, "maneuvers": c.maneuver_samples,
+            "ambiguity_checks": c.ambiguity_checks, "ambiguity_switches": c.ambiguity_switches,
             "config": config.ukf.to_dict(),
             "calibration": config.calibration_source or None,
             "model_error_loads": list(config.model_error_loads),
