@@ -158,9 +158,7 @@ def calibrate_bearing(bearing, logs, *, config=None, stride: int = 4, skip_s: fl
     (default: the replay's burn-in)."""
     from ._pipeline import resolve_inputs
 
-    config, ukf = resolve_inputs(bearing, None, config, None)
-    if ukf is not None:
-        raise ValueError("calibrate: only the built-in HBU3's strain model can be calibrated so far")
+    config, _ = resolve_inputs(bearing, None, config, None)  # another bearing than the HBU3 is refused there
     if isinstance(logs, (str, Path)):
         logs = [logs]
     cal, _report = calibrate(list(logs), config, stride=stride, skip_s=skip_s, progress=progress)

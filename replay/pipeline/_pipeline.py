@@ -362,11 +362,11 @@ class Estimate:
 
     @classmethod
     def from_chunks(cls, chunks: list[EstimateChunk], summary: dict, n_rows: int, n_gauges: int) -> "Estimate":
-        def cat(name, tail):
+        def cat(name, tail, optional=False):
             vals = [getattr(c, name) for c in chunks]
-            if not vals or any(v is None for v in vals):
-                return None if vals and all(v is None for v in vals) else np.empty((0, *tail))
-            return np.concatenate(vals)
+            if optional and (not vals or vals[0] is None):  # a log without truth, a filter without offsets
+                return None
+            return np.concatenate(vals) if vals else np.empty((0, *tail))
 
         G, R = n_gauges, n_rows
         return cls(t=cat("t", ()), loads=cat("loads", (5,)), covariance=cat("covariance", (5, 5)),
@@ -374,7 +374,7 @@ class Estimate:
                    sigma_displacement=cat("sigma_delta", (5,)), cage=cat("cage", (R,)),
                    cage_rate=cat("cage_rate", (R,)), nis=cat("nis", ()), nis_dof=cat("nis_dof", ()),
                    gated=cat("gated", ()), failed=cat("failed", ()), used=cat("used", (G,)),
-                   bias=cat("bias", (G,)) if chunks else None, truth=cat("truth", (5,)) if chunks else None,
+                   bias=cat("bias", (G,), optional=True), truth=cat("truth", (5,), optional=True),
                    summary=summary)
 
     def to_pandas(self):
