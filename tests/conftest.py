@@ -22,11 +22,33 @@ def fe_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def ring_fe(fe_cache):
-    """The ring-model FE study of the built-in HBU3 (default mesh, ~40 s)."""
-    from flexbearing.replay import ring_study
+def ring_fe_study(fe_cache):
+    """The ring-model FE study of the built-in HBU3 through the model API, with its factorised model:
+    (geometry, raceways, gauges, settings, model, FEStudy). Default mesh, ~55 s idle; the one solve of this
+    study in a test run (``ring_fe`` stores it in the session's cache, where ``ring_study()`` and the CLI find
+    it)."""
+    from flexbearing.model import (
+        FESettings,
+        RingGeometry,
+        build_ring_model,
+        default_gauges,
+        hbu3_raceways,
+        run_fe_study,
+    )
 
-    return ring_study()
+    g, s, rws = RingGeometry(), FESettings(), hbu3_raceways()
+    gg = default_gauges(rws)
+    model = build_ring_model(g, s, rws, gg)
+    return g, rws, gg, s, model, run_fe_study(g, rws, gg, s, model=model)
+
+
+@pytest.fixture(scope="session")
+def ring_fe(ring_fe_study):
+    """The ring-model FE study of the built-in HBU3 as FE results (stored in the session's cache)."""
+    from flexbearing.replay import ring_study, ring_study_settings
+
+    assert ring_study_settings() == ring_fe_study[3], "the ring study's settings are no longer the defaults"
+    return ring_study(study=ring_fe_study[-1])
 
 
 @pytest.fixture(scope="session")

@@ -76,18 +76,31 @@ def study_to_results(study: FEStudy, rows, meta: dict) -> FEResults:
 
 
 def run_study(geometry: RingGeometry, settings: FESettings, gauges=None, progress=None,
-              cache: bool = True, extra: dict | None = None) -> tuple[FEResults, np.ndarray | None]:
-    """Run (or load from the cache) an FE study of the HBU3 ring; returns (results, strain_rz)."""
+              cache: bool = True, extra: dict | None = None, study: FEStudy | None = None
+              ) -> tuple[FEResults, np.ndarray | None]:
+    """Run (or load from the cache) an FE study of the HBU3 ring; returns (results, strain_rz).
+
+    ``study``: the same study already run through the model API (:func:`flexbearing.model.run_fe_study` with
+    these inputs, e.g. by a caller that keeps the factorised model for its own solves): stored under this
+    study's key instead of being computed again. Its gauges and rows are checked against the inputs.
+    """
     raceways = hbu3_raceways()
     gauges = default_gauges(raceways) if gauges is None else np.asarray(gauges, float)
     key = _key(geometry, settings, raceways, np.round(gauges, 12).tolist())
     path = cache_dir() / f"fe-{key}.npz"
     rz_path = cache_dir() / f"fe-{key}-strain_rz.npy"
-    if cache and path.is_file():
+    if study is not None:
+        points = np.array([rw.bore_point(geometry.bore_radius) for rw in raceways])
+        if study.gauges.shape != gauges.shape or not np.allclose(study.gauges, gauges, rtol=0, atol=1e-12):
+            raise ValueError("run_study: the given study's gauges are not this study's")
+        if study.race_point.shape != points.shape or not np.allclose(study.race_point, points, rtol=0, atol=1e-12):
+            raise ValueError("run_study: the given study's rows are not this study's")
+    elif cache and path.is_file():
         log.info("FE study from cache %s", path)
         res = load_fe_results(path)
         return res, (np.load(rz_path) if rz_path.is_file() else None)
-    study = run_fe_study(geometry, raceways, gauges, settings, progress=progress)
+    else:
+        study = run_fe_study(geometry, raceways, gauges, settings, progress=progress)
     meta = {"tool": "flexbearing.model._fe", "fe_code_version": FE_CODE_VERSION, "key": key,
             "geometry": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(geometry).items()},
             "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(settings).items()},
@@ -101,9 +114,9 @@ def run_study(geometry: RingGeometry, settings: FESettings, gauges=None, progres
     return res, study.strain_rz
 
 
-def ring_study(progress=None, cache=True) -> FEResults:
-    """The ring-model study of the built-in geometry."""
-    return run_study(RingGeometry(), ring_study_settings(), progress=progress, cache=cache)[0]
+def ring_study(progress=None, cache=True, study: FEStudy | None = None) -> FEResults:
+    """The ring-model study of the built-in geometry (``study``: see :func:`run_study`)."""
+    return run_study(RingGeometry(), ring_study_settings(), progress=progress, cache=cache, study=study)[0]
 
 
 def estimator_strain_model(progress=None, cache=True) -> StrainModel:

@@ -18,11 +18,9 @@ DEG = np.pi / 180
 
 # ---------------------------------------------------------------- fixtures
 @pytest.fixture(scope="module")
-def default():
-    g, rws, gg, s = RingGeometry(), hbu3_raceways(), None, FESettings()
-    gg = default_gauges(rws)
-    model = build_ring_model(g, s, rws, gg)
-    study = run_fe_study(g, rws, gg, s, model=model)
+def default(ring_fe_study):
+    """The default study of the HBU3 ring with its model (the session's one solve, tests/conftest.py)."""
+    g, rws, gg, s, model, study = ring_fe_study
     print(f"\ndefault study: {study.n_dofs} dofs, {study.n_cells} cells, timings "
           + ", ".join(f"{k} {v:.1f} s" for k, v in study.timings.items()))
     return g, rws, gg, s, model, study

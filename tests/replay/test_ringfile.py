@@ -34,6 +34,17 @@ def test_fe_command_writes_results(ring_fe, tmp_path, capsys):
     assert back.u_ref.shape == (2, 72, 120) and back.strain.shape == (2, 360, 8)
 
 
+def test_run_study_refuses_a_study_of_other_inputs(ring_fe_study):
+    """A study handed to ``run_study`` is stored under the key of the inputs, so it must be their study."""
+    from flexbearing.replay import ring_study_settings, run_study
+
+    g, rws, gg, s, model, study = ring_fe_study
+    with pytest.raises(ValueError, match="gauges"):
+        run_study(g, ring_study_settings(), gauges=gg + [0.0, 1e-3], study=study)
+    with pytest.raises(ValueError, match="gauges"):
+        run_study(g, ring_study_settings(), gauges=gg[:4], study=study)
+
+
 def test_roundtrip_and_hash(ring_fe, tmp_path):
     rm = ring_fe.fit(6, 12)
     npz, js = save_ring_model(tmp_path / "r", rm)
