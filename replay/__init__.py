@@ -99,11 +99,11 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     # helpers of the sub-commands (tests, benchmarks)
     **_same(".commands._cli_solve", "parse_load", "loads_vector"),
     **_same(".commands._cli_demo", "SAMPLE_LOGS", "find_sample_logs", "output_base"),
-    **_same(".commands._cli_observability", "read_layout", "layout_measurement", "fe_gauge_names"),
-    "RIG_CASE_1_LOADS": (".commands._cli_observability", "RIG_CASE_1"),
+    **_same(".views._observability", "read_layout", "layout_measurement", "fe_gauge_names"),
+    "RIG_CASE_1_LOADS": (".views._observability", "RIG_CASE_1"),
     "DEFAULT_RING_SHAPES": (".commands._cli_ring", "DEFAULT_M"),
     "DEFAULT_RING_ORDER": (".commands._cli_ring", "DEFAULT_K"),
-    **_same(".commands._cli_bench", "BENCH_UKF", "read_segment", "time_fast_path", "build_hour_log", "hour_replay"),
+    **_same(".views._bench", "BENCH_UKF", "read_segment", "time_fast_path", "build_hour_log", "hour_replay"),
 }
 
 __all__ = sorted(_EXPORTS)
