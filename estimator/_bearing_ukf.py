@@ -79,6 +79,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -412,524 +413,716 @@ def _wrap(a, T):
     return (a + 0.5 * T) % T - 0.5 * T
 
 
-@nb.njit(cache=True, fastmath=False)
-def _ukf_block(x, P, cw, rej_run, run_max, z, valid, speed, dt, qd, rdiag, rho, per, lay, wts, gate_mode, thr1,
-               thrm, man_frac,
-               man_boost, tol,
-               max_iter, chord_max, eig_floor, consts, row, coef, M, m0, K, scoef, use_tab, tab, rz,
-               o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn, counters,
-               amb_thr, amb_buf, amb_st):
-    """Run the UKF over K samples in place (x, P, cw updated). See the module docstring.
+# ---------------------------------------------------------------------- named fields of the kernel's arrays
+# Module-level ints: compile-time constants in the numba kernels, the same names on the Python side.
 
-    Ambiguity watch (``amb_thr`` > 0): the NIS per degree of freedom of the last W = len(``amb_buf``) updates
-    is kept in the ring buffer ``amb_buf`` with ``amb_st`` = [position, count, cooldown, triggered, calm seen,
-    (back-off, the caller's)]; when its mean exceeds ``amb_thr`` (and no cooldown is left) the block stops after
-    that sample with ``amb_st[3]`` = 1; a full window at or below it sets ``amb_st[4]`` = 1. Returns the number of
-    samples processed."""
-    R = lay[0]
-    G = lay[1]
-    i_d = lay[2]
-    i_b = lay[3]
-    i_g = lay[4]
-    i_s = lay[5]
-    n_nl = lay[6]
-    n = x.shape[0]
-    Wm0, Wc0, Wi, cscale = wts[0], wts[1], wts[2], wts[3]
-    N = consts.shape[1]
-    n_sh = 2 * M + (1 if m0 else 0)
-    # scratch
-    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, scoef.shape[3], K)
-    dr0 = np.zeros(N)
-    dz0 = np.zeros(N)
-    c = np.zeros(n_sh)
-    c_mean = np.zeros(n_sh)
+#: Fields of :attr:`BearingUKF._lay` (int64): rows R, gauges G, first index of the loads, of the offsets, of
+#: the gains (-1: none), of the cage-speed deviations, number of nonlinear states (R + 5), offsets and gains
+#: are consider states (0/1), first index of the axial gauge positions (-1: none), positions are consider
+#: states (0/1).
+LAY_ROWS, LAY_GAUGES, LAY_LOADS, LAY_BIAS, LAY_GAIN, LAY_RATIO, LAY_NONLINEAR, LAY_CONSIDER_GAUGE, LAY_POSITION, \
+    LAY_CONSIDER_POSITION = range(10)
+N_LAY = 10
+
+#: Fields of the ambiguity watch's state :attr:`BearingUKF._amb_st` (int64, carried across blocks): position in
+#: the ring buffer, updates in it, cooldown (updates left before the next check), check triggered (this block
+#: stopped after that sample), a calm window seen since the last check, back-off exponent (the Python side's).
+AMB_POS, AMB_COUNT, AMB_COOLDOWN, AMB_TRIGGERED, AMB_CALM, AMB_BACKOFF = range(6)
+N_AMB = 6
+
+#: Positions in :attr:`BearingUKF.counters` (the compiled step adds to them): square-root fallbacks, flexible
+#: solves not converged, chord fallbacks to Newton, maneuver samples, solver steps of the mean's and of the sigma
+#: points' solves, ambiguity checks and switches (these two counted on the Python side).
+C_SQRT_FALLBACK, C_UNCONVERGED, C_CHORD_FALLBACK, C_MANEUVER, C_MEAN_STEPS, C_SIGMA_STEPS, C_AMB_CHECKS, \
+    C_AMB_SWITCHES = range(8)
+N_COUNTERS = 8
+
+# ---------------------------------------------------------------------- argument groups of the kernels
+# One sample of the step: _predict, _sigma_factor, _model_at_sigma_points, _candidates, _moments, _update,
+# _write_outputs, _watch_step, each taking its arguments in the groups below (same arithmetic in the same order
+# as one function, all fastmath=False). _model_at_sigma_points is inlined into _ukf_block at numba IR level and
+# holds both flexible solves (the mean's, the sigma points') in its own loop, with every array taken from its
+# group once: compiled apart, numba would re-optimise _inverse_solve inside it, and a per-point function fed
+# with the groups made the step slower (benchmarks/README.md, "UKF kernel split"). The other parts call no
+# solver and are compiled on their own.
+#: The model as the numba kernels take it (:attr:`FastStrainMeasurement.model_arrays`, same order).
+KModel = namedtuple("KModel", "consts row coef M m0 K scoef use_tab tab rz")
+#: Filter settings: layout (``LAY_*``), process-noise density per state, R diagonal, cage ratio and ball spacing
+#: per row, Merwe weights (Wm0, Wc0, Wi, c), gate mode (index in GATE_MODES) and thresholds (χ²(1), χ²(m) by
+#: m), maneuver fraction and boost, per-gauge rejection run limit, solver tolerance and step limits, eigenvalue
+#: floor.
+KSettings = namedtuple("KSettings", "lay qd rdiag rho per wts gate_mode thr1 thrm man_frac man_boost run_max "
+                                    "tol max_iter chord_max eig_floor")
+#: The filter's state, updated in place: x (n,), P (n, n), warm start of the flexible inverse (5 + n_c,),
+#: consecutive per-gauge rejections (G,).
+KFilter = namedtuple("KFilter", "x P cw rej_run")
+#: Per-block inputs: strain (K, G), valid (K, G), shaft speed (K,), dt (K,).
+KInputs = namedtuple("KInputs", "z valid speed dt")
+#: Per-block outputs, the first fields of :class:`BlockResult` (same names and order).
+KOutputs = namedtuple("KOutputs", "x sigma delta P_delta loads P_loads nis nis_dof logdet_S gated used rejected "
+                                  "innov_norm")
+#: Ambiguity watch: threshold of the mean NIS per dof (0: off), ring buffer (W,), state (``AMB_*``).
+KWatch = namedtuple("KWatch", "thr buf st")
+#: Scratch of the flexible solves at the sigma points (allocated once per block by :func:`_solve_scratch`).
+KSolveScratch = namedtuple("KSolveScratch", "Phi T Cs Sn Gi four phi_tmp dr0 dz0 ws J perm J0 perm0 rhs step "
+                                            "first_step scratch_first res_mean res0 u_plus bq have_bq dw c d "
+                                            "d_mean c_mean eps Fp cage_r cage_last")
+#: The sigma points: factor L (n, n) of cP, cP, columns that move a nonlinear state (n,), slot of each sigma
+#: point's model solution (2n+1,), strains (and axial derivatives) per slot, displacement per slot, predicted
+#: measurements and displacements per sigma point, one sigma point's offset from the mean (n,).
+KSigma = namedtuple("KSigma", "L cP nonlin slot_of H0 FL Zs Fs sig")
+#: Scratch of the update (:func:`_moments`, :func:`_update`), and the consider-state mask (n,).
+KUpdateScratch = namedtuple("KUpdateScratch", "idx zp S LS Pxz PFz nu y col tmp pos Sm Wg WF Fbar PFF consider")
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _solve_scratch(model, n, R):
+    """Scratch of :func:`_model_at_sigma_points` for n states and R rows."""
+    N = model.consts.shape[1]
+    n_sh = 2 * model.M + (1 if model.m0 else 0)
+    n_out = model.scoef.shape[3] // 2 if model.rz else model.scoef.shape[3]
+    Phi, T, Cs, Sn, Gi, four, phi_tmp = _geometry_arrays(N, n_sh, model.scoef.shape[3], model.K)
     nu_ = 5 + n_sh
-    J = np.zeros((nu_, nu_))
-    J0 = np.zeros((nu_, nu_))
-    perm = np.zeros(nu_, dtype=np.int64)
-    perm0 = np.zeros(nu_, dtype=np.int64)
-    rhs = np.zeros(nu_)
-    step = np.zeros(nu_)
-    first_step = np.zeros(nu_)
-    res_mean = np.zeros(nu_)
-    ws = _solve_workspace(N, nu_)
-    have_J0 = False  # J0 holds a factored Jacobian of the mean's solve (from the previous sample)
-    bq = np.zeros((n, nu_))
-    have_bq = np.zeros(n, dtype=np.bool_)
-    res0 = np.zeros(nu_)
-    scratch_first = np.zeros(nu_)
-    u_plus = np.zeros(nu_)
-    plus_ok = False
-    dw = np.zeros(5)
-    d_mean = np.zeros(5)
-    L = np.zeros((n, n))
-    cP = np.zeros((n, n))
+    return KSolveScratch(Phi, T, Cs, Sn, Gi, four, phi_tmp, np.zeros(N), np.zeros(N), _solve_workspace(N, nu_),
+                         np.zeros((nu_, nu_)), np.zeros(nu_, dtype=np.int64), np.zeros((nu_, nu_)),
+                         np.zeros(nu_, dtype=np.int64), np.zeros(nu_), np.zeros(nu_), np.zeros(nu_), np.zeros(nu_),
+                         np.zeros(nu_), np.zeros(nu_), np.zeros(nu_), np.zeros((n, nu_)),
+                         np.zeros(n, dtype=np.bool_), np.zeros(5), np.zeros(n_sh), np.zeros(5), np.zeros(5),
+                         np.zeros(n_sh), np.zeros(n_out), np.zeros(5), np.zeros(R), np.zeros(R))
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _sigma_scratch(n, n_nl, G, n_out):
+    """The sigma points' arrays (:data:`KSigma`) for n states, n_nl nonlinear ones, G gauges."""
     n_sig = 2 * n + 1
     n_slot = 1 + 2 * n_nl
-    i_p = lay[8]
-    n_out = scoef.shape[3] // 2 if rz else scoef.shape[3]  # G, or 2G with the axial derivative
-    H0 = np.zeros((n_slot, n_out))
-    FL = np.zeros((n_slot, 5))
-    slot_of = np.zeros(n_sig, dtype=np.int64)
-    Zs = np.zeros((n_sig, G))
-    Fs = np.zeros((n_sig, 5))
-    sig = np.zeros(n)
-    cage_r = np.zeros(R)
-    cage_last = np.zeros(R)
-    idx = np.zeros(G, dtype=np.int64)
-    zp = np.zeros(G)
-    S = np.zeros((G, G))
-    LS = np.zeros((G, G))
-    Pxz = np.zeros((n, G))
-    PFz = np.zeros((5, G))
-    nu = np.zeros(G)
-    y = np.zeros(G)
-    col = np.zeros(G)
-    tmp = np.zeros(G)
-    pos = np.zeros(G, dtype=np.int64)
-    Sm = np.zeros((G, G))
-    Wg = np.zeros((G, n))
-    WF = np.zeros((G, 5))
-    Fbar = np.zeros(5)
-    PFF = np.zeros((5, 5))
-    d = np.zeros(5)
-    eps = np.zeros(n_out)
-    Fp = np.zeros(5)
-    nonlin = np.zeros(n, dtype=np.bool_)
+    return KSigma(np.zeros((n, n)), np.zeros((n, n)), np.zeros(n, dtype=np.bool_), np.zeros(n_sig, dtype=np.int64),
+                  np.zeros((n_slot, n_out)), np.zeros((n_slot, 5)), np.zeros((n_sig, G)), np.zeros((n_sig, 5)),
+                  np.zeros(n))
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _update_scratch(n, lay):
+    """Scratch of the update (:data:`KUpdateScratch`) for n states, with the consider-state mask of ``lay``."""
+    G = lay[LAY_GAUGES]
+    i_b = lay[LAY_BIAS]
+    i_g = lay[LAY_GAIN]
+    i_p = lay[LAY_POSITION]
     consider = np.zeros(n, dtype=np.bool_)
-    if lay[7] != 0:
+    if lay[LAY_CONSIDER_GAUGE] != 0:
         for g in range(G):
             if i_b >= 0:
                 consider[i_b + g] = True
             if i_g >= 0:
                 consider[i_g + g] = True
-    if lay[9] != 0 and i_p >= 0:
+    if lay[LAY_CONSIDER_POSITION] != 0 and i_p >= 0:
         for g in range(G):
             consider[i_p + g] = True
-    n_fb = 0
-    n_unc = 0
-    n_chord_fb = 0
-    n_man = 0
+    return KUpdateScratch(np.zeros(G, dtype=np.int64), np.zeros(G), np.zeros((G, G)), np.zeros((G, G)),
+                          np.zeros((n, G)), np.zeros((5, G)), np.zeros(G), np.zeros(G), np.zeros(G), np.zeros(G),
+                          np.zeros(G, dtype=np.int64), np.zeros((G, G)), np.zeros((G, n)), np.zeros((G, 5)),
+                          np.zeros(5), np.zeros((5, 5)), consider)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _predict(f, st, speed_k, dt_k):
+    """Predict step in place (closed form of the linear process model), P symmetrised."""
+    x, P = f.x, f.P
+    R = st.lay[LAY_ROWS]
+    i_s = st.lay[LAY_RATIO]
+    n = x.shape[0]
+    rho, per, qd = st.rho, st.per, st.qd
+    for r in range(R):
+        a = rho[r] * speed_k * dt_k
+        x[r] = _wrap(x[r] + a * (1.0 + x[i_s + r]), per[r])
+        for j in range(n):
+            P[r, j] += a * P[i_s + r, j]
+        for j in range(n):
+            P[j, r] += a * P[j, i_s + r]
+    for i in range(n):
+        P[i, i] += qd[i] * dt_k
+    for i in range(n):
+        for j in range(i + 1, n):
+            v = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = v
+            P[j, i] = v
+
+
+@nb.njit(cache=True, fastmath=False)
+def _sigma_factor(P, st, sp):
+    """L = square root of cP into ``sp.L`` and the columns that move a nonlinear state; True on a fallback."""
+    L, cP, nonlin = sp.L, sp.cP, sp.nonlin
+    n = P.shape[0]
+    n_nl = st.lay[LAY_NONLINEAR]
+    cscale = st.wts[3]
+    for i in range(n):
+        for j in range(n):
+            cP[i, j] = cscale * P[i, j]
+    fb = _sqrt_psd(cP, L, n, st.eig_floor)
+    for i in range(n):
+        nz = False
+        for j in range(n_nl):
+            if L[j, i] != 0.0:
+                nz = True
+        nonlin[i] = nz
+    return fb
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _model_at_sigma_points(x, cw, st, model, ws, sp, have_J0):
+    """The model at the distinct sigma points: the mean, then the load columns, then the cage columns (the points
+    of the other columns share the mean's solution). Strains per slot into ``sp.H0``, displacements into
+    ``sp.FL``, the slot of every sigma point into ``sp.slot_of``. Returns the new ``have_J0`` and the counts
+    (``C_*``) as scalars (the kernel adds them to its counters once per block): solver steps of the mean and of
+    the sigma points, chord fallbacks, unconverged solves.
+
+    The mean: chord steps with the previous sample's factored Jacobian ``ws.J0`` if ``have_J0`` (the loads and
+    the ball positions moved little), then the Jacobian at the solution, factored for the sigma points (one pass
+    without a step; it also gives the strains and residual); else, or if the chord does not converge, Newton,
+    warm-started from ``cw``. Its solution goes to ``cw``, ``ws.d_mean``, ``ws.c_mean``, its residual to
+    ``ws.res_mean``; ``have_J0`` says whether it converged (then ``ws.J0`` holds its Jacobian).
+
+    A sigma point: chord steps with the mean's factored Jacobian; Newton from the mean's solution if they do not
+    converge. A + point starts at the mean's solution (a load-only point with the mean's geometry: its residual
+    there is the mean's minus the load offset, no pass needed) plus the previous sample's higher-order part of
+    its column's move (``ws.bq``); the − point, if its + point converged, at u₊ − 2a (a: first-order part of the
+    + point's move; first- and second-order errors cancel)."""
+    lay = st.lay
+    R = lay[LAY_ROWS]
+    i_d = lay[LAY_LOADS]
+    n_nl = lay[LAY_NONLINEAR]
+    n = x.shape[0]
+    L, nonlin, slot_of, H0, FL = sp.L, sp.nonlin, sp.slot_of, sp.H0, sp.FL
+    # every array taken from its group once, before the loops (see the note above KModel)
+    consts, row, M, m0, K, coef = model.consts, model.row, model.M, model.m0, model.K, model.coef
+    use_tab, tab, scoef = model.use_tab, model.tab, model.scoef
+    tol, max_iter, chord_max = st.tol, st.max_iter, st.chord_max
+    Phi, T, Cs, Sn, Gi, four, phi_tmp = ws.Phi, ws.T, ws.Cs, ws.Sn, ws.Gi, ws.four, ws.phi_tmp
+    cage_r, cage_last, d, dw, c, eps = ws.cage_r, ws.cage_last, ws.d, ws.dw, ws.c, ws.eps
+    J, perm, J0, perm0, rhs, step = ws.J, ws.perm, ws.J0, ws.perm0, ws.rhs, ws.step
+    dr0, dz0, Fp, lu_ws = ws.dr0, ws.dz0, ws.Fp, ws.ws
+    d_mean, c_mean = ws.d_mean, ws.c_mean
+    u_plus, first_step, scratch_first = ws.u_plus, ws.first_step, ws.scratch_first
+    res0, res_mean, bq, have_bq = ws.res0, ws.res_mean, ws.bq, ws.have_bq
+    n_sh = c.shape[0]
+    nu_ = 5 + n_sh
+    n_out = H0.shape[1]
+    n_sig = 2 * n + 1
+    plus_ok = False
     n_it_mean = 0
     n_it_sig = 0
-    Kk = z.shape[0]
-    n_done = Kk
-    for k in range(Kk):
-        # ---------------- predict (closed form of the linear process model)
-        for r in range(R):
-            a = rho[r] * speed[k] * dt[k]
-            x[r] = _wrap(x[r] + a * (1.0 + x[i_s + r]), per[r])
-            for j in range(n):
-                P[r, j] += a * P[i_s + r, j]
-            for j in range(n):
-                P[j, r] += a * P[j, i_s + r]
-        for i in range(n):
-            P[i, i] += qd[i] * dt[k]
-        for i in range(n):
-            for j in range(i + 1, n):
-                v = 0.5 * (P[i, j] + P[j, i])
-                P[i, j] = v
-                P[j, i] = v
-        # ---------------- sigma points
-        for i in range(n):
-            for j in range(n):
-                cP[i, j] = cscale * P[i, j]
-        if _sqrt_psd(cP, L, n, eig_floor):
-            n_fb += 1
-        for i in range(n):
-            nz = False
-            for j in range(n_nl):
-                if L[j, i] != 0.0:
-                    nz = True
-            nonlin[i] = nz
-        # ---------------- model at the distinct sigma points: mean, then δ columns, then cage columns
-        for i in range(n_sig):
-            slot_of[i] = 0
-        first = True
-        for pass_ in range(2):
-            for i in range(-1, n):
-                if i == -1:
-                    if pass_ == 1:
-                        continue
-                elif not nonlin[i]:
+    n_chord_fb = 0
+    n_unc = 0
+    for i in range(n_sig):
+        slot_of[i] = 0
+    first = True
+    for pass_ in range(2):
+        for i in range(-1, n):
+            if i == -1:
+                if pass_ == 1:
                     continue
+            elif not nonlin[i]:
+                continue
+            else:
+                moves_cage = False
+                for r in range(R):
+                    if L[r, i] != 0.0:
+                        moves_cage = True
+                if moves_cage != (pass_ == 1):
+                    continue
+            for sgn_i in range(2):
+                if i == -1 and sgn_i == 1:
+                    continue
+                sg = 1.0 if sgn_i == 0 else -1.0
+                if i == -1:
+                    slot = 0
+                    for r in range(R):
+                        cage_r[r] = x[r]
+                    for j in range(5):
+                        d[j] = x[i_d + j]
                 else:
-                    moves_cage = False
+                    slot = 1 + 2 * i + sgn_i if i < n_nl else 0
                     for r in range(R):
-                        if L[r, i] != 0.0:
-                            moves_cage = True
-                    if moves_cage != (pass_ == 1):
-                        continue
-                for sgn_i in range(2):
-                    if i == -1 and sgn_i == 1:
-                        continue
-                    sg = 1.0 if sgn_i == 0 else -1.0
-                    if i == -1:
-                        slot = 0
-                        for r in range(R):
-                            cage_r[r] = x[r]
-                        for j in range(5):
-                            d[j] = x[i_d + j]
-                    else:
-                        slot = 1 + 2 * i + sgn_i if i < n_nl else 0
-                        for r in range(R):
-                            cage_r[r] = x[r] + sg * L[r, i]
-                        for j in range(5):
-                            d[j] = x[i_d + j] + sg * L[i_d + j, i]
-                    same = not first
+                        cage_r[r] = x[r] + sg * L[r, i]
+                    for j in range(5):
+                        d[j] = x[i_d + j] + sg * L[i_d + j, i]
+                same = not first
+                for r in range(R):
+                    if not (cage_r[r] == cage_last[r]):
+                        same = False
+                if not same:
+                    _geometry(cage_r, consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn, Gi, four,
+                              phi_tmp)
                     for r in range(R):
-                        if not (cage_r[r] == cage_last[r]):
-                            same = False
-                    if not same:
-                        _geometry(cage_r, consts, row, M, m0, K, coef, use_tab, tab, scoef, Phi, T, Cs, Sn,
-                                  Gi, four, phi_tmp)
-                        for r in range(R):
-                            cage_last[r] = cage_r[r]
-                        first = False
-                    if i == -1:
-                        for j in range(5):
-                            dw[j] = cw[j]
-                        for j in range(n_sh):
-                            c[j] = cw[5 + j]
-                        ok = False
-                        if have_J0:
-                            # chord steps with the previous sample's factored Jacobian (the loads and the ball
-                            # positions moved little), then the Jacobian at the solution, factored for the
-                            # sigma points (one pass without a step; it also gives the strains and residual)
-                            it, ok = _inverse_solve(dw, c, d, chord_max, tol, True, False, Phi, T, Cs, Sn, consts,
-                                                    J0, perm0, rhs, step, dr0, dz0, Gi, eps, Fp, first_step,
-                                                    None, None, ws)
-                            n_it_mean += it
-                            if ok:
-                                _inverse_solve(dw, c, d, 0, tol, False, False, Phi, T, Cs, Sn, consts, J, perm, rhs,
-                                               step, dr0, dz0, Gi, eps, Fp, first_step, None, None, ws)
-                                _lu_factor(J, perm, nu_)
-                            else:
-                                for j in range(5):
-                                    dw[j] = cw[j]
-                                for j in range(n_sh):
-                                    c[j] = cw[5 + j]
-                        if not ok:
-                            it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, True, Phi, T, Cs, Sn, consts, J,
-                                                    perm, rhs, step, dr0, dz0, Gi, eps, Fp, first_step, None, None,
-                                                    ws)
-                            n_it_mean += it
-                            if not ok:
-                                n_unc += 1
-                        have_J0 = ok
-                        for j in range(5):
-                            d_mean[j] = dw[j]
-                            cw[j] = dw[j]
-                        for j in range(n_sh):
-                            c_mean[j] = c[j]
-                            cw[5 + j] = c[j]
-                        for j in range(nu_):
-                            res_mean[j] = rhs[j]  # the residual at the mean's solution (its last pass)
-                            perm0[j] = perm[j]
-                            for l in range(nu_):
-                                J0[j, l] = J[j, l]
-                    else:
-                        if sgn_i == 1 and plus_ok:
-                            # start the − point at u₊ − 2a (a: first-order part of the + point's move):
-                            # first- and second-order errors cancel, the chord needs fewer steps
-                            for j in range(5):
-                                dw[j] = u_plus[j] - 2.0 * first_step[j]
-                            for j in range(n_sh):
-                                c[j] = u_plus[5 + j] - 2.0 * first_step[5 + j]
-                            start_known = False
+                        cage_last[r] = cage_r[r]
+                    first = False
+                if i == -1:
+                    for j in range(5):
+                        dw[j] = cw[j]
+                    for j in range(n_sh):
+                        c[j] = cw[5 + j]
+                    ok = False
+                    if have_J0:
+                        it, ok = _inverse_solve(dw, c, d, chord_max, tol, True, False, Phi, T, Cs, Sn, consts,
+                                                J0, perm0, rhs, step, dr0, dz0, Gi, eps, Fp, first_step,
+                                                None, None, lu_ws)
+                        n_it_mean += it
+                        if ok:
+                            _inverse_solve(dw, c, d, 0, tol, False, False, Phi, T, Cs, Sn, consts, J, perm, rhs,
+                                           step, dr0, dz0, Gi, eps, Fp, first_step, None, None, lu_ws)
+                            _lu_factor(J, perm, nu_)
                         else:
                             for j in range(5):
-                                dw[j] = d_mean[j]
+                                dw[j] = cw[j]
                             for j in range(n_sh):
-                                c[j] = c_mean[j]
-                            # a load-only point starts at the mean's solution with the mean's geometry: its
-                            # residual there is the mean's minus the load offset, no pass needed
-                            start_known = pass_ == 0
-                            for j in range(nu_):
-                                res0[j] = res_mean[j]
+                                c[j] = cw[5 + j]
+                    if not ok:
+                        it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, True, Phi, T, Cs, Sn, consts, J,
+                                                perm, rhs, step, dr0, dz0, Gi, eps, Fp, first_step, None, None,
+                                                lu_ws)
+                        n_it_mean += it
+                    for j in range(5):
+                        d_mean[j] = dw[j]
+                        cw[j] = dw[j]
+                    for j in range(n_sh):
+                        c_mean[j] = c[j]
+                        cw[5 + j] = c[j]
+                    for j in range(nu_):
+                        res_mean[j] = rhs[j]  # the residual at the mean's solution (its last pass)
+                        perm0[j] = perm[j]
+                        for l in range(nu_):
+                            J0[j, l] = J[j, l]
+                    have_J0 = ok
+                    if not ok:
+                        n_unc += 1
+                else:
+                    if sgn_i == 1 and plus_ok:
+                        # start the − point at u₊ − 2a (a: first-order part of the + point's move):
+                        # first- and second-order errors cancel, the chord needs fewer steps
+                        for j in range(5):
+                            dw[j] = u_plus[j] - 2.0 * first_step[j]
+                        for j in range(n_sh):
+                            c[j] = u_plus[5 + j] - 2.0 * first_step[5 + j]
+                        start_known = False
+                    else:
+                        for j in range(5):
+                            dw[j] = d_mean[j]
+                        for j in range(n_sh):
+                            c[j] = c_mean[j]
+                        # a load-only point starts at the mean's solution with the mean's geometry: its
+                        # residual there is the mean's minus the load offset, no pass needed
+                        start_known = pass_ == 0
+                        for j in range(nu_):
+                            res0[j] = res_mean[j]
+                        for j in range(5):
+                            res0[j] -= sg * L[i_d + j, i]
+                    # a + point starts with the previous sample's higher-order part of its move
+                    it, ok = _inverse_solve(dw, c, d, chord_max, tol, True, False, Phi, T, Cs, Sn, consts, J0,
+                                            perm0, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first,
+                                            res0 if start_known else None,
+                                            bq[i] if sgn_i == 0 and have_bq[i] else None, lu_ws)
+                    n_it_sig += it
+                    chord_ok = ok
+                    if sgn_i == 0:
+                        for j in range(5):
+                            u_plus[j] = dw[j]
+                        for j in range(n_sh):
+                            u_plus[5 + j] = c[j]
+                        for j in range(nu_):
+                            first_step[j] = scratch_first[j]
+                        # the higher-order part of the + point's move (solution − mean − first step): the
+                        # next sample's + point of this column starts with it
+                        have_bq[i] = ok
+                        if ok:
                             for j in range(5):
-                                res0[j] -= sg * L[i_d + j, i]
-                        # a + point starts with the previous sample's higher-order part of its move
-                        it, ok = _inverse_solve(dw, c, d, chord_max, tol, True, False, Phi, T, Cs, Sn, consts, J0,
-                                                perm0, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first,
-                                                res0 if start_known else None,
-                                                bq[i] if sgn_i == 0 and have_bq[i] else None, ws)
+                                bq[i, j] = dw[j] - d_mean[j] - first_step[j]
+                            for j in range(n_sh):
+                                bq[i, 5 + j] = c[j] - c_mean[j] - first_step[5 + j]
+                    if not ok:
+                        n_chord_fb += 1
+                        for j in range(5):
+                            dw[j] = d_mean[j]
+                        for j in range(n_sh):
+                            c[j] = c_mean[j]
+                        it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, False, Phi, T, Cs, Sn, consts,
+                                                J, perm, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first,
+                                                None, None, lu_ws)
                         n_it_sig += it
-                        if sgn_i == 0:
-                            plus_ok = ok
-                            for j in range(5):
-                                u_plus[j] = dw[j]
-                            for j in range(n_sh):
-                                u_plus[5 + j] = c[j]
-                            for j in range(nu_):
-                                first_step[j] = scratch_first[j]
-                            # the higher-order part of the + point's move (solution − mean − first step): the
-                            # next sample's + point of this column starts with it
-                            have_bq[i] = ok
-                            if ok:
-                                for j in range(5):
-                                    bq[i, j] = dw[j] - d_mean[j] - first_step[j]
-                                for j in range(n_sh):
-                                    bq[i, 5 + j] = c[j] - c_mean[j] - first_step[5 + j]
                         if not ok:
-                            n_chord_fb += 1
-                            for j in range(5):
-                                dw[j] = d_mean[j]
-                            for j in range(n_sh):
-                                c[j] = c_mean[j]
-                            it, ok = _inverse_solve(dw, c, d, max_iter, tol, False, False, Phi, T, Cs, Sn, consts,
-                                                    J, perm, rhs, step, dr0, dz0, Gi, eps, Fp, scratch_first,
-                                                    None, None, ws)
-                            n_it_sig += it
-                            if not ok:
-                                n_unc += 1
-                    for g in range(n_out):
-                        H0[slot, g] = eps[g]
-                    for j in range(5):
-                        FL[slot, j] = dw[j]  # the displacement of this sigma point's loads
-                    if i >= 0:
-                        slot_of[1 + i + sgn_i * n] = slot
-        # ---------------- candidates
-        m = 0
+                            n_unc += 1
+                    if sgn_i == 0:
+                        plus_ok = chord_ok
+                for g in range(n_out):
+                    H0[slot, g] = eps[g]
+                for j in range(5):
+                    FL[slot, j] = dw[j]  # the displacement of this sigma point's loads
+                if i >= 0:
+                    slot_of[1 + i + sgn_i * n] = slot
+    return have_J0, n_it_mean, n_it_sig, n_chord_fb, n_unc
+
+
+@nb.njit(cache=True, fastmath=False)
+def _candidates(k, inp, out, idx):
+    """Gauges taking part in sample k (valid, finite) into ``idx``; their outputs reset. Returns their number."""
+    z, valid = inp.z, inp.valid
+    used, rejected, innov_norm = out.used, out.rejected, out.innov_norm
+    G = z.shape[1]
+    m = 0
+    for g in range(G):
+        if valid[k, g] and math.isfinite(z[k, g]):
+            idx[m] = g
+            m += 1
+        used[k, g] = False
+        rejected[k, g] = False
+        innov_norm[k, g] = np.nan
+    return m
+
+
+@nb.njit(cache=True, fastmath=False)
+def _moments(x, m, st, sp, u):
+    """Predicted measurements of all sigma points and their moments: means ``u.zp``, ``u.Fbar`` and covariances
+    S (with R), PFF, PFz, Pxz (dX = ±L_i, wrapped for the angles) of the m candidate gauges ``u.idx``."""
+    lay = st.lay
+    R = lay[LAY_ROWS]
+    G = lay[LAY_GAUGES]
+    i_b = lay[LAY_BIAS]
+    i_g = lay[LAY_GAIN]
+    i_p = lay[LAY_POSITION]
+    Wm0, Wc0, Wi = st.wts[0], st.wts[1], st.wts[2]
+    per, rdiag = st.per, st.rdiag
+    n = x.shape[0]
+    n_sig = 2 * n + 1
+    L, slot_of, H0, FL, Zs, Fs, sig = sp.L, sp.slot_of, sp.H0, sp.FL, sp.Zs, sp.Fs, sp.sig
+    idx, zp, Fbar, S, PFF, PFz, Pxz = u.idx, u.zp, u.Fbar, u.S, u.PFF, u.PFz, u.Pxz
+    # predicted measurements of all sigma points
+    for s in range(n_sig):
+        if s == 0:
+            for j in range(n):
+                sig[j] = 0.0
+        else:
+            i = (s - 1) % n
+            sg = 1.0 if s <= n else -1.0
+            for j in range(n):
+                sig[j] = sg * L[j, i]
+        sl = slot_of[s]
+        for a in range(m):
+            g = idx[a]
+            gain = 1.0 + (x[i_g + g] + sig[i_g + g] if i_g >= 0 else 0.0)
+            bias = x[i_b + g] + sig[i_b + g] if i_b >= 0 else 0.0
+            h0 = H0[sl, g]
+            if i_p >= 0:  # axial gauge-position error, to first order
+                h0 += (x[i_p + g] + sig[i_p + g]) * H0[sl, G + g]
+            Zs[s, a] = gain * h0 + bias
+        for j in range(5):
+            Fs[s, j] = FL[sl, j]
+    # weighted means
+    for a in range(m):
+        acc = Wm0 * Zs[0, a]
+        for s in range(1, n_sig):
+            acc += Wi * Zs[s, a]
+        zp[a] = acc
+    for j in range(5):
+        acc = Wm0 * Fs[0, j]
+        for s in range(1, n_sig):
+            acc += Wi * Fs[s, j]
+        Fbar[j] = acc
+    for s in range(n_sig):
+        for a in range(m):
+            Zs[s, a] -= zp[a]
+        for j in range(5):
+            Fs[s, j] -= Fbar[j]
+    # covariances S, PFF, PFz, Pxz (dX = ±L_i, wrapped for the angles)
+    for a in range(m):
+        for b in range(a, m):
+            acc = Wc0 * Zs[0, a] * Zs[0, b]
+            for s in range(1, n_sig):
+                acc += Wi * Zs[s, a] * Zs[s, b]
+            S[a, b] = acc
+            S[b, a] = acc
+        S[a, a] += rdiag[idx[a]]
+    for j in range(5):
+        for l in range(j, 5):
+            acc = Wc0 * Fs[0, j] * Fs[0, l]
+            for s in range(1, n_sig):
+                acc += Wi * Fs[s, j] * Fs[s, l]
+            PFF[j, l] = acc
+            PFF[l, j] = acc
+        for a in range(m):
+            acc = Wc0 * Fs[0, j] * Zs[0, a]
+            for s in range(1, n_sig):
+                acc += Wi * Fs[s, j] * Zs[s, a]
+            PFz[j, a] = acc
+    for j in range(n):
+        for a in range(m):
+            acc = 0.0
+            for i in range(n):
+                lv = L[j, i]
+                if lv != 0.0:
+                    if j < R:
+                        lv = _wrap(lv, per[j])
+                    acc += lv * (Zs[1 + i, a] - Zs[1 + n + i, a])
+            Pxz[j, a] = Wi * acc
+
+
+@nb.njit(cache=True, fastmath=False)
+def _gate_per_gauge(k, m, rej_run, st, out, u):
+    """Per-gauge gate of sample k over the m candidates: drops (``out.rejected``) each gauge whose normalised
+    innovation exceeds χ²(1) unless most disagree at once or it disagreed for too long (a maneuver); compacts
+    ``u.idx``, ``u.nu``, S, Pxz, PFz to the gauges kept. Returns (gauges kept, maneuver)."""
+    thr1, run_max, man_frac = st.thr1, st.run_max, st.man_frac
+    idx, nu, S, Pxz, PFz, pos = u.idx, u.nu, u.S, u.Pxz, u.PFz, u.pos
+    rejected = out.rejected
+    n = Pxz.shape[0]
+    maneuver = False
+    keep = 0
+    n_fail = 0
+    for a in range(m):
+        g = idx[a]
+        if nu[a] * nu[a] / S[a, a] <= thr1:
+            rej_run[g] = 0
+        elif rej_run[g] >= run_max:
+            maneuver = True  # disagrees for too long to be an outlier: a load change
+        else:
+            n_fail += 1
+    if n_fail > man_frac * m:
+        # most gauges disagree at once: a load change (maneuver), not outliers; keep them all
+        maneuver = True
+        n_fail = 0
+    for a in range(m):
+        g = idx[a]
+        if n_fail > 0 and nu[a] * nu[a] / S[a, a] > thr1 and rej_run[g] < run_max:
+            rejected[k, g] = True
+            rej_run[g] += 1
+        else:
+            pos[keep] = a
+            keep += 1
+    if keep != m:
+        for a in range(keep):  # pos is increasing: compact rows, then columns, in place
+            p = pos[a]
+            idx[a] = idx[p]
+            nu[a] = nu[p]
+            for b in range(m):
+                S[a, b] = S[p, b]
+        for a in range(keep):
+            for b in range(keep):
+                S[a, b] = S[a, pos[b]]
+            for j in range(n):
+                Pxz[j, a] = Pxz[j, pos[a]]
+            for j in range(5):
+                PFz[j, a] = PFz[j, pos[a]]
+        m = keep
+    return m, maneuver
+
+
+@nb.njit(cache=True, fastmath=False)
+def _update(k, m, f, inp, out, st, u):
+    """Innovation, gates and update of sample k over the m candidate gauges (moments from :func:`_moments`).
+
+    x and P updated in place (consider states keep their mean and their covariance block), the displacement's
+    mean ``u.Fbar`` and covariance ``u.PFF`` conditioned on the innovation; NIS, log det S, dof, gated, used,
+    rejected and normalised innovations into ``out``; on a maneuver the load block of P gets the boosted process
+    noise. Returns (the root of S fell back to the eigen form, a maneuver)."""
+    x, P = f.x, f.P
+    lay = st.lay
+    R = lay[LAY_ROWS]
+    i_d = lay[LAY_LOADS]
+    n = x.shape[0]
+    gate_mode, thrm, per = st.gate_mode, st.thrm, st.per
+    idx, nu, S, LS, Sm, y = u.idx, u.nu, u.S, u.LS, u.Sm, u.y
+    Pxz, PFz, col, tmp, Wg, WF = u.Pxz, u.PFz, u.col, u.tmp, u.Wg, u.WF
+    zp, Fbar, PFF, consider = u.zp, u.Fbar, u.PFF, u.consider
+    z, used, rejected, innov_norm = inp.z, out.used, out.rejected, out.innov_norm
+    G = used.shape[1]
+    # ---------------- innovation, gates
+    for a in range(m):
+        nu[a] = z[k, idx[a]] - zp[a]
+        innov_norm[k, idx[a]] = nu[a] / math.sqrt(S[a, a])
+    maneuver = False
+    sqrt_fb = False
+    if m > 0 and gate_mode == 2:
+        m, maneuver = _gate_per_gauge(k, m, f.rej_run, st, out, u)
+    out.nis_dof[k] = m
+    out.gated[k] = False
+    out.nis[k] = np.nan
+    out.logdet_S[k] = np.nan
+    if m > 0:
+        for a in range(m):
+            for b in range(m):
+                Sm[a, b] = S[a, b]
+        if _sqrt_psd(Sm, LS, m, st.eig_floor):
+            sqrt_fb = True
+            tri = False
+        else:
+            tri = True
+        # y = S^{-1} nu via the square root LS (LS LS^T = S); W = LS^{-1} Pxz^T, WF = LS^{-1} PFz^T
+        _solve_lower(LS, m, nu, y, tri)
+        nis = 0.0
+        logdet = 0.0
+        for a in range(m):
+            nis += y[a] * y[a]
+            logdet += 2.0 * math.log(abs(LS[a, a])) if tri else 0.0
+        if not tri:
+            logdet = np.linalg.slogdet(Sm[:m, :m])[1]
+        out.nis[k] = nis
+        out.logdet_S[k] = logdet
+        n_rej = 0
         for g in range(G):
-            if valid[k, g] and math.isfinite(z[k, g]):
-                idx[m] = g
-                m += 1
-            o_used[k, g] = False
-            o_rej[k, g] = False
-            o_inn[k, g] = np.nan
-        # ---------------- predicted measurements of all sigma points
-        for s in range(n_sig):
-            if s == 0:
-                for j in range(n):
-                    sig[j] = 0.0
-            else:
-                i = (s - 1) % n
-                sg = 1.0 if s <= n else -1.0
-                for j in range(n):
-                    sig[j] = sg * L[j, i]
-            sl = slot_of[s]
+            if rejected[k, g]:
+                n_rej += 1
+        if gate_mode >= 1 and nis > thrm[m] and not maneuver and gate_mode == 2 and n_rej == 0:
+            # every gauge plausible alone, jointly not: a consistent load change, not an outlier
+            maneuver = True
+        if gate_mode >= 1 and nis > thrm[m] and not maneuver:
+            out.gated[k] = True
+        else:
             for a in range(m):
-                g = idx[a]
-                gain = 1.0 + (x[i_g + g] + sig[i_g + g] if i_g >= 0 else 0.0)
-                bias = x[i_b + g] + sig[i_b + g] if i_b >= 0 else 0.0
-                h0 = H0[sl, g]
-                if i_p >= 0:  # axial gauge-position error, to first order
-                    h0 += (x[i_p + g] + sig[i_p + g]) * H0[sl, G + g]
-                Zs[s, a] = gain * h0 + bias
-            for j in range(5):
-                Fs[s, j] = FL[sl, j]
-        # weighted means
-        for a in range(m):
-            acc = Wm0 * Zs[0, a]
-            for s in range(1, n_sig):
-                acc += Wi * Zs[s, a]
-            zp[a] = acc
-        for j in range(5):
-            acc = Wm0 * Fs[0, j]
-            for s in range(1, n_sig):
-                acc += Wi * Fs[s, j]
-            Fbar[j] = acc
-        for s in range(n_sig):
-            for a in range(m):
-                Zs[s, a] -= zp[a]
-            for j in range(5):
-                Fs[s, j] -= Fbar[j]
-        # covariances S, PFF, PFz, Pxz (dX = ±L_i, wrapped for the angles)
-        for a in range(m):
-            for b in range(a, m):
-                acc = Wc0 * Zs[0, a] * Zs[0, b]
-                for s in range(1, n_sig):
-                    acc += Wi * Zs[s, a] * Zs[s, b]
-                S[a, b] = acc
-                S[b, a] = acc
-            S[a, a] += rdiag[idx[a]]
-        for j in range(5):
-            for l in range(j, 5):
-                acc = Wc0 * Fs[0, j] * Fs[0, l]
-                for s in range(1, n_sig):
-                    acc += Wi * Fs[s, j] * Fs[s, l]
-                PFF[j, l] = acc
-                PFF[l, j] = acc
-            for a in range(m):
-                acc = Wc0 * Fs[0, j] * Zs[0, a]
-                for s in range(1, n_sig):
-                    acc += Wi * Fs[s, j] * Zs[s, a]
-                PFz[j, a] = acc
-        for j in range(n):
-            for a in range(m):
-                acc = 0.0
-                for i in range(n):
-                    lv = L[j, i]
-                    if lv != 0.0:
-                        if j < R:
-                            lv = _wrap(lv, per[j])
-                        acc += lv * (Zs[1 + i, a] - Zs[1 + n + i, a])
-                Pxz[j, a] = Wi * acc
-        # ---------------- innovation, gates
-        for a in range(m):
-            nu[a] = z[k, idx[a]] - zp[a]
-            o_inn[k, idx[a]] = nu[a] / math.sqrt(S[a, a])
-        maneuver = False
-        if m > 0 and gate_mode == 2:
-            keep = 0
-            n_fail = 0
-            for a in range(m):
-                g = idx[a]
-                if nu[a] * nu[a] / S[a, a] <= thr1:
-                    rej_run[g] = 0
-                elif rej_run[g] >= run_max:
-                    maneuver = True  # disagrees for too long to be an outlier: a load change
-                else:
-                    n_fail += 1
-            if n_fail > man_frac * m:
-                # most gauges disagree at once: a load change (maneuver), not outliers; keep them all
-                maneuver = True
-                n_fail = 0
-            for a in range(m):
-                g = idx[a]
-                if n_fail > 0 and nu[a] * nu[a] / S[a, a] > thr1 and rej_run[g] < run_max:
-                    o_rej[k, g] = True
-                    rej_run[g] += 1
-                else:
-                    pos[keep] = a
-                    keep += 1
-            if keep != m:
-                for a in range(keep):  # pos is increasing: compact rows, then columns, in place
-                    p = pos[a]
-                    idx[a] = idx[p]
-                    nu[a] = nu[p]
-                    for b in range(m):
-                        S[a, b] = S[p, b]
-                for a in range(keep):
-                    for b in range(keep):
-                        S[a, b] = S[a, pos[b]]
-                    for j in range(n):
-                        Pxz[j, a] = Pxz[j, pos[a]]
-                    for j in range(5):
-                        PFz[j, a] = PFz[j, pos[a]]
-                m = keep
-        o_dof[k] = m
-        o_gated[k] = False
-        o_nis[k] = np.nan
-        o_ld[k] = np.nan
-        updated = False
-        if m > 0:
-            for a in range(m):
-                for b in range(m):
-                    Sm[a, b] = S[a, b]
-            if _sqrt_psd(Sm, LS, m, eig_floor):
-                n_fb += 1
-                tri = False
-            else:
-                tri = True
-            # y = S^{-1} nu via the square root LS (LS LS^T = S); W = LS^{-1} Pxz^T, WF = LS^{-1} PFz^T
-            _solve_lower(LS, m, nu, y, tri)
-            nis = 0.0
-            logdet = 0.0
-            for a in range(m):
-                nis += y[a] * y[a]
-                logdet += 2.0 * math.log(abs(LS[a, a])) if tri else 0.0
-            if not tri:
-                logdet = np.linalg.slogdet(Sm[:m, :m])[1]
-            o_nis[k] = nis
-            o_ld[k] = logdet
-            n_rej = 0
-            for g in range(G):
-                if o_rej[k, g]:
-                    n_rej += 1
-            if gate_mode >= 1 and nis > thrm[m] and not maneuver and gate_mode == 2 and n_rej == 0:
-                # every gauge plausible alone, jointly not: a consistent load change, not an outlier
-                maneuver = True
-            if gate_mode >= 1 and nis > thrm[m] and not maneuver:
-                o_gated[k] = True
-            else:
-                updated = True
+                used[k, idx[a]] = True
+            for j in range(n):
                 for a in range(m):
-                    o_used[k, idx[a]] = True
-                for j in range(n):
-                    for a in range(m):
-                        col[a] = Pxz[j, a]
-                    _solve_lower(LS, m, col, tmp, tri)
-                    for a in range(m):
-                        Wg[a, j] = tmp[a]
-                for j in range(5):
-                    for a in range(m):
-                        col[a] = PFz[j, a]
-                    _solve_lower(LS, m, col, tmp, tri)
-                    for a in range(m):
-                        WF[a, j] = tmp[a]
-                # x += Pxz S^-1 nu = W^T y ; P -= W^T W
-                for j in range(n):
-                    if consider[j]:
-                        continue
-                    acc = 0.0
-                    for a in range(m):
-                        acc += Wg[a, j] * y[a]
-                    x[j] += acc
-                for r in range(R):
-                    x[r] = _wrap(x[r], per[r])
-                for i in range(n):
-                    for j in range(i, n):
-                        if consider[i] and consider[j]:
-                            continue  # Schmidt: the consider block keeps its covariance
-                        acc = 0.0
-                        for a in range(m):
-                            acc += Wg[a, i] * Wg[a, j]
-                        v = P[i, j] - acc
-                        P[i, j] = v
-                        P[j, i] = v
-                for j in range(5):
-                    acc = 0.0
-                    for a in range(m):
-                        acc += WF[a, j] * y[a]
-                    Fbar[j] += acc
-                    for l in range(j, 5):
-                        acc = 0.0
-                        for a in range(m):
-                            acc += WF[a, j] * WF[a, l]
-                        v = PFF[j, l] - acc
-                        PFF[j, l] = v
-                        PFF[l, j] = v
-        if maneuver:
-            n_man += 1
-            for j in range(5):  # let the loads follow: extra process noise on the load block
-                P[i_d + j, i_d + j] += qd[i_d + j] * dt[k] * man_boost
-        # ---------------- outputs
-        for j in range(n):
-            o_x[k, j] = x[j]
-            o_sig[k, j] = math.sqrt(max(P[j, j], 0.0))
-        for j in range(5):
-            o_F[k, j] = x[i_d + j]
-            o_D[k, j] = Fbar[j]
-            for l in range(5):
-                o_PF[k, j, l] = P[i_d + j, i_d + l]
-                o_Pd[k, j, l] = PFF[j, l]
-        if amb_thr > 0.0:
-            W = amb_buf.shape[0]
-            if amb_st[2] > 0:
-                amb_st[2] -= 1
-            if o_dof[k] > 0 and math.isfinite(o_nis[k]):
-                amb_buf[amb_st[0]] = o_nis[k] / o_dof[k]
-                amb_st[0] = (amb_st[0] + 1) % W
-                if amb_st[1] < W:
-                    amb_st[1] += 1
-            if amb_st[1] == W:
+                    col[a] = Pxz[j, a]
+                _solve_lower(LS, m, col, tmp, tri)
+                for a in range(m):
+                    Wg[a, j] = tmp[a]
+            for j in range(5):
+                for a in range(m):
+                    col[a] = PFz[j, a]
+                _solve_lower(LS, m, col, tmp, tri)
+                for a in range(m):
+                    WF[a, j] = tmp[a]
+            # x += Pxz S^-1 nu = W^T y ; P -= W^T W
+            for j in range(n):
+                if consider[j]:
+                    continue
                 acc = 0.0
-                for j in range(W):
-                    acc += amb_buf[j]
-                if acc <= amb_thr * W:
-                    amb_st[4] = 1  # a calm window: the next high NIS is a new episode
-                elif amb_st[2] == 0:
-                    amb_st[3] = 1
-                    n_done = k + 1
-                    break
-    counters[0] += n_fb
-    counters[1] += n_unc
-    counters[2] += n_chord_fb
-    counters[3] += n_man
-    counters[4] += n_it_mean
-    counters[5] += n_it_sig
+                for a in range(m):
+                    acc += Wg[a, j] * y[a]
+                x[j] += acc
+            for r in range(R):
+                x[r] = _wrap(x[r], per[r])
+            for i in range(n):
+                for j in range(i, n):
+                    if consider[i] and consider[j]:
+                        continue  # Schmidt: the consider block keeps its covariance
+                    acc = 0.0
+                    for a in range(m):
+                        acc += Wg[a, i] * Wg[a, j]
+                    v = P[i, j] - acc
+                    P[i, j] = v
+                    P[j, i] = v
+            for j in range(5):
+                acc = 0.0
+                for a in range(m):
+                    acc += WF[a, j] * y[a]
+                Fbar[j] += acc
+                for l in range(j, 5):
+                    acc = 0.0
+                    for a in range(m):
+                        acc += WF[a, j] * WF[a, l]
+                    v = PFF[j, l] - acc
+                    PFF[j, l] = v
+                    PFF[l, j] = v
+    if maneuver:
+        for j in range(5):  # let the loads follow: extra process noise on the load block
+            P[i_d + j, i_d + j] += st.qd[i_d + j] * inp.dt[k] * st.man_boost
+    return sqrt_fb, maneuver
+
+
+@nb.njit(cache=True, fastmath=False)
+def _write_outputs(k, f, out, st, u):
+    """Posterior state, 1σ, loads and displacement with their covariances of sample k into ``out``."""
+    x, P = f.x, f.P
+    i_d = st.lay[LAY_LOADS]
+    Fbar, PFF = u.Fbar, u.PFF
+    o_x, o_sigma, o_loads, o_delta, o_P_loads, o_P_delta = out.x, out.sigma, out.loads, out.delta, out.P_loads, \
+        out.P_delta
+    for j in range(x.shape[0]):
+        o_x[k, j] = x[j]
+        o_sigma[k, j] = math.sqrt(max(P[j, j], 0.0))
+    for j in range(5):
+        o_loads[k, j] = x[i_d + j]
+        o_delta[k, j] = Fbar[j]
+        for l in range(5):
+            o_P_loads[k, j, l] = P[i_d + j, i_d + l]
+            o_P_delta[k, j, l] = PFF[j, l]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _watch_step(k, out, watch):
+    """Ambiguity watch after sample k: its NIS per dof into the ring buffer; a full window at or below the
+    threshold sets ``AMB_CALM``; above it with no cooldown left sets ``AMB_TRIGGERED`` and returns True (the
+    block stops after this sample)."""
+    buf, st = watch.buf, watch.st
+    W = buf.shape[0]
+    if st[AMB_COOLDOWN] > 0:
+        st[AMB_COOLDOWN] -= 1
+    if out.nis_dof[k] > 0 and math.isfinite(out.nis[k]):
+        buf[st[AMB_POS]] = out.nis[k] / out.nis_dof[k]
+        st[AMB_POS] = (st[AMB_POS] + 1) % W
+        if st[AMB_COUNT] < W:
+            st[AMB_COUNT] += 1
+    if st[AMB_COUNT] == W:
+        acc = 0.0
+        for j in range(W):
+            acc += buf[j]
+        if acc <= watch.thr * W:
+            st[AMB_CALM] = 1  # a calm window: the next high NIS is a new episode
+        elif st[AMB_COOLDOWN] == 0:
+            st[AMB_TRIGGERED] = 1
+            return True
+    return False
+
+
+@nb.njit(cache=True, fastmath=False)
+def _ukf_block(f, inp, out, st, model, watch, counters):
+    """Run the UKF over the K samples of ``inp`` (:data:`KInputs`) in place: the filter ``f`` (:data:`KFilter`)
+    updated, per-sample outputs into ``out`` (:data:`KOutputs`), ``counters`` (``C_*``) added to. ``st``:
+    :data:`KSettings`, ``model``: :data:`KModel`. See the module docstring.
+
+    Per sample: :func:`_predict`, :func:`_sigma_factor`, :func:`_model_at_sigma_points` (the flexible inverse
+    at the mean, then at the distinct sigma points),
+    :func:`_candidates`, :func:`_moments`, :func:`_update` (with the gates), :func:`_write_outputs`, then the
+    ambiguity watch :func:`_watch_step`.
+
+    Ambiguity watch (``watch.thr`` > 0): the NIS per degree of freedom of the last W = len(``watch.buf``)
+    updates is kept in the ring buffer ``watch.buf`` with the state ``watch.st`` (``AMB_*``); when its mean
+    exceeds ``watch.thr`` (and no cooldown is left) the block stops after that sample with ``AMB_TRIGGERED`` = 1;
+    a full window at or below it sets ``AMB_CALM`` = 1. Returns the number of samples processed."""
+    lay = st.lay
+    n = f.x.shape[0]
+    G = lay[LAY_GAUGES]
+    n_out = model.scoef.shape[3] // 2 if model.rz else model.scoef.shape[3]  # G, or 2G with the axial derivative
+    ws = _solve_scratch(model, n, lay[LAY_ROWS])
+    sp = _sigma_scratch(n, lay[LAY_NONLINEAR], G, n_out)
+    u = _update_scratch(n, lay)
+    have_J0 = False  # ws.J0 holds a factored Jacobian of the mean's solve (from the previous sample)
+    Kk = inp.z.shape[0]
+    n_done = Kk
+    # counts in scalars, added to ``counters`` once at the end, as the unsplit kernel did
+    n_sqrt_fb = n_unc = n_chord_fb = n_man = n_mean_steps = n_sigma_steps = 0
+    for k in range(Kk):
+        _predict(f, st, inp.speed[k], inp.dt[k])
+        if _sigma_factor(f.P, st, sp):
+            n_sqrt_fb += 1
+        have_J0, i_mean, i_sig, i_fb, i_unc = _model_at_sigma_points(f.x, f.cw, st, model, ws, sp, have_J0)
+        n_mean_steps += i_mean
+        n_sigma_steps += i_sig
+        n_chord_fb += i_fb
+        n_unc += i_unc
+        m = _candidates(k, inp, out, u.idx)
+        _moments(f.x, m, st, sp, u)
+        fb_S, man = _update(k, m, f, inp, out, st, u)
+        n_sqrt_fb += fb_S
+        n_man += man
+        _write_outputs(k, f, out, st, u)
+        if watch.thr > 0.0 and _watch_step(k, out, watch):
+            n_done = k + 1
+            break
+    counters[C_SQRT_FALLBACK] += n_sqrt_fb
+    counters[C_UNCONVERGED] += n_unc
+    counters[C_CHORD_FALLBACK] += n_chord_fb
+    counters[C_MANEUVER] += n_man
+    counters[C_MEAN_STEPS] += n_mean_steps
+    counters[C_SIGMA_STEPS] += n_sigma_steps
     return n_done
 
 
@@ -999,11 +1192,6 @@ def _window_model(cages, Fs, cw, tol, max_iter, consts, row, coef, M, m0, K, sco
     return out
 
 
-#: Positions in :attr:`BearingUKF.counters` (the compiled step adds to them by position).
-C_SQRT_FALLBACK, C_UNCONVERGED, C_CHORD_FALLBACK, C_MANEUVER, C_MEAN_STEPS, C_SIGMA_STEPS, C_AMB_CHECKS, \
-    C_AMB_SWITCHES = range(8)
-
-
 class UKFCounters(NamedTuple):
     """What the bearing UKF counted since construction (or the last :meth:`BearingUKF.reset_counters`)."""
 
@@ -1065,18 +1253,26 @@ class BearingUKF:
         self.weights = merwe_weights(n, config.alpha, config.beta, config.kappa)
         self.thr1 = float(chi2.ppf(config.gate_probability, 1))
         self.thrm = np.r_[np.inf, chi2.ppf(config.gate_probability, np.arange(1, self.n_gauges + 1))]
-        self._lay = np.array([self.n_rows, self.n_gauges, lay.loads.start, lay.i_bias, lay.i_gain,
-                              lay.ratio.start, lay.n_nonlinear, int(config.gauge_errors == "consider"),
-                              lay.i_position, int(config.position_mode == "consider")],
-                             dtype=np.int64)
+        #: The layout as the compiled step takes it (fields ``LAY_*``).
+        self._lay = np.zeros(N_LAY, dtype=np.int64)
+        self._lay[LAY_ROWS] = self.n_rows
+        self._lay[LAY_GAUGES] = self.n_gauges
+        self._lay[LAY_LOADS] = lay.loads.start
+        self._lay[LAY_BIAS] = lay.i_bias
+        self._lay[LAY_GAIN] = lay.i_gain
+        self._lay[LAY_RATIO] = lay.ratio.start
+        self._lay[LAY_NONLINEAR] = lay.n_nonlinear
+        self._lay[LAY_CONSIDER_GAUGE] = int(config.gauge_errors == "consider")
+        self._lay[LAY_POSITION] = lay.i_position
+        self._lay[LAY_CONSIDER_POSITION] = int(config.position_mode == "consider")
         #: Run counters: square-root fallbacks, unconverged solves, chord fallbacks to Newton, maneuver
         #: samples, solver steps of the mean's and of the sigma points' flexible solves, ambiguity checks,
-        #: ambiguity switches.
-        self.counters = np.zeros(8, dtype=np.int64)
-        #: Ambiguity watch: NIS per dof of the last updates (ring buffer) and [position, count, holdoff left,
-        #: triggered, calm window seen, back-off exponent] (carried across blocks).
+        #: ambiguity switches (positions ``C_*``).
+        self.counters = np.zeros(N_COUNTERS, dtype=np.int64)
+        #: Ambiguity watch: NIS per dof of the last updates (ring buffer) and its state (fields ``AMB_*``:
+        #: position, count, holdoff left, triggered, calm window seen, back-off exponent; carried across blocks).
         self._amb_buf = np.zeros(config.ambiguity_window)
-        self._amb_st = np.zeros(6, dtype=np.int64)
+        self._amb_st = np.zeros(N_AMB, dtype=np.int64)
         #: The last samples of the previous blocks (strain, valid, the filter's cage phases), so that a check
         #: window may reach back across a block boundary.
         self._amb_hist = None
@@ -1160,58 +1356,57 @@ class BearingUKF:
         if Kk > 1:
             self._amb_dt = float(np.median(dt))
         n = self.layout.n
-        o_x = np.empty((Kk, n))
-        o_sig = np.empty((Kk, n))
-        o_D = np.empty((Kk, 5))
-        o_Pd = np.empty((Kk, 5, 5))
-        o_F = np.empty((Kk, 5))
-        o_PF = np.empty((Kk, 5, 5))
-        o_nis = np.empty(Kk)
-        o_dof = np.zeros(Kk, dtype=np.int64)
-        o_ld = np.empty(Kk)
-        o_gated = np.zeros(Kk, dtype=np.bool_)
-        o_used = np.zeros((Kk, G), dtype=np.bool_)
-        o_rej = np.zeros((Kk, G), dtype=np.bool_)
-        o_inn = np.empty((Kk, G))
-        cnt = np.zeros(8, dtype=np.int64)
-        gm = GATE_MODES.index(cfg.gate if gate is None else gate)
+        out = KOutputs(x=np.empty((Kk, n)), sigma=np.empty((Kk, n)), delta=np.empty((Kk, 5)),
+                       P_delta=np.empty((Kk, 5, 5)), loads=np.empty((Kk, 5)), P_loads=np.empty((Kk, 5, 5)),
+                       nis=np.empty(Kk), nis_dof=np.zeros(Kk, dtype=np.int64), logdet_S=np.empty(Kk),
+                       gated=np.zeros(Kk, dtype=np.bool_), used=np.zeros((Kk, G), dtype=np.bool_),
+                       rejected=np.zeros((Kk, G), dtype=np.bool_), innov_norm=np.empty((Kk, G)))
+        cnt = np.zeros(N_COUNTERS, dtype=np.int64)
+        settings = self._kernel_settings(GATE_MODES.index(cfg.gate if gate is None else gate))
+        filt = KFilter(x, P, cw, self.rej_run)
+        model = KModel(*self.fast.model_arrays)
+        st = self._amb_st
+        watch = KWatch(float(cfg.ambiguity_nis), self._amb_buf, st)
         k0 = 0
         while k0 < Kk:
-            self._amb_st[3] = 0
-            k1 = k0 + _ukf_block(
-                x, P, cw, self.rej_run, cfg.reject_run_max, z[k0:], valid[k0:], speed[k0:], dt[k0:], self.q,
-                self.rdiag, self.rho, self.period, self._lay, self.weights, gm, self.thr1, self.thrm,
-                cfg.maneuver_fraction, cfg.maneuver_boost, cfg.tol, cfg.max_iter, cfg.chord_max, cfg.eig_floor,
-                *self.fast.model_arrays, o_x[k0:], o_sig[k0:], o_D[k0:], o_Pd[k0:], o_F[k0:], o_PF[k0:],
-                o_nis[k0:], o_dof[k0:], o_ld[k0:], o_gated[k0:], o_used[k0:], o_rej[k0:], o_inn[k0:], cnt,
-                cfg.ambiguity_nis, self._amb_buf, self._amb_st)
-            st = self._amb_st
-            if st[3]:
+            st[AMB_TRIGGERED] = 0
+            k1 = k0 + _ukf_block(filt, KInputs(z[k0:], valid[k0:], speed[k0:], dt[k0:]),
+                                 KOutputs(*(a[k0:] for a in out)), settings, model, watch, cnt)
+            if st[AMB_TRIGGERED]:
                 cnt[C_AMB_CHECKS] += 1
-                if st[4]:  # the NIS was normal since the last check: a new episode
-                    st[5] = 0
-                if self.resolve_ambiguity(x, P, cw, *self._check_window(z, valid, o_x, k0, k1,
+                if st[AMB_CALM]:  # the NIS was normal since the last check: a new episode
+                    st[AMB_BACKOFF] = 0
+                if self.resolve_ambiguity(x, P, cw, *self._check_window(z, valid, out.x, k0, k1,
                                                                          self._amb_buf.size)):
                     cnt[C_AMB_SWITCHES] += 1
-                    st[5] = 0
+                    st[AMB_BACKOFF] = 0
                     log.info("load ambiguity: NIS per dof %.1f over the last %d updates; switched to loads %s",
                              float(self._amb_buf.mean()), self._amb_buf.size, np.round(x[self.layout.loads], 1))
                     wait = 1
                 else:
-                    wait = 1 << int(st[5])
+                    wait = 1 << int(st[AMB_BACKOFF])
                     if wait < cfg.ambiguity_backoff:
-                        st[5] += 1
+                        st[AMB_BACKOFF] += 1
                     wait = min(wait, cfg.ambiguity_backoff)
-                st[1] = 0  # refill the window before the next check
-                st[4] = 0
-                st[2] = cfg.ambiguity_holdoff * wait * self._amb_buf.size
+                st[AMB_COUNT] = 0  # refill the window before the next check
+                st[AMB_CALM] = 0
+                st[AMB_COOLDOWN] = cfg.ambiguity_holdoff * wait * self._amb_buf.size
             k0 = k1
         if cfg.ambiguity_nis > 0:  # the next block's check may reach back into this one
-            self._amb_hist = tuple(a.copy() for a in self._check_window(z, valid, o_x, 0, Kk, self._amb_buf.size))
+            self._amb_hist = tuple(a.copy() for a in self._check_window(z, valid, out.x, 0, Kk,
+                                                                        self._amb_buf.size))
         self.counters += cnt
-        return BlockResult(o_x, o_sig, o_D, o_Pd, o_F, o_PF, o_nis, o_dof, o_ld, o_gated, o_used, o_rej, o_inn,
-                           int(cnt[C_SQRT_FALLBACK]), int(cnt[C_UNCONVERGED]), int(cnt[C_CHORD_FALLBACK]),
+        return BlockResult(*out, int(cnt[C_SQRT_FALLBACK]), int(cnt[C_UNCONVERGED]), int(cnt[C_CHORD_FALLBACK]),
                            int(cnt[C_MANEUVER]))
+
+    def _kernel_settings(self, gate_mode: int) -> KSettings:
+        """The filter settings as the compiled step takes them (fixed types: one compiled signature)."""
+        cfg = self.config
+        return KSettings(lay=self._lay, qd=self.q, rdiag=self.rdiag, rho=self.rho, per=self.period, wts=self.weights,
+                         gate_mode=int(gate_mode), thr1=float(self.thr1), thrm=self.thrm,
+                         man_frac=float(cfg.maneuver_fraction), man_boost=float(cfg.maneuver_boost),
+                         run_max=int(cfg.reject_run_max), tol=float(cfg.tol), max_iter=int(cfg.max_iter),
+                         chord_max=int(cfg.chord_max), eig_floor=float(cfg.eig_floor))
 
     def _check_window(self, z, valid, o_x, k0, k1, L):
         """The last ``L`` samples up to ``k1`` of this block for a check: (z, valid, cage), from ``k0`` on (the
