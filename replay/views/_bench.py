@@ -1,13 +1,6 @@
 """The measurements behind ``flexbearing bench``: the fast bearing UKF against the filterpy reference on the
-same data, the MHE per solver, and the memory of a one-hour replay (the command prints them).
-
-Both filter the same segment of the shipped sample log (``recordings/rig-case-1.mcap``, or ``--log``) from
-the same acquired initial state, with the same model and tuning (gate off, offset and gauge-position states
-estimated, as filterpy has neither a gate nor consider states). The fast path is timed over ``--samples`` samples
-after a JIT warm-up; filterpy over ``--filterpy-samples``. ``realtime_factor`` = sample period / time per
-sample at the log's rate. ``threads``: the kernel is serial (one core). ``peak_rss_mb`` is this process's
-peak; ``peak_rss_mb_1h`` is the peak memory of a child process replaying a one-hour log (``--hour``; the log
-is the sample log tiled on a continuous 2 kHz grid, estimates written to MCAP), else null.
+same data, the MHE per solver, and the memory of a one-hour replay. What is timed and what each figure means:
+the command's docstring (``replay/commands/_cli_bench.py``) and docs/cli.md.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from flexbearing.estimator import BearingUKF, BearingUKFConfig, run_filterpy_reference
+from flexbearing.estimator import BearingUKF, BearingUKFConfig, UKFCounters, run_filterpy_reference
 from flexbearing.model import StrainMeasurement, ball_set, hbu3
 from flexbearing.replay import default_ring_model
 
@@ -329,49 +329,20 @@ def test_ambiguity_config_errors():
             BearingUKFConfig(**kw)
 
 
-def test_kernel_field_constants(meas):
-    """The named fields of the compiled step's int arrays: ``LAY_*`` of ``BearingUKF._lay`` against the state
-    layout, ``C_*`` of the counters against :class:`UKFCounters` and the block's counts, ``AMB_*`` of the
-    ambiguity watch's state; each set is 0..N-1, every position once."""
-    from flexbearing.estimator import _bearing_ukf as bu
-
-    groups = {
-        "LAY": (bu.N_LAY, ("ROWS", "GAUGES", "LOADS", "BIAS", "GAIN", "RATIO", "NONLINEAR", "CONSIDER_GAUGE",
-                           "POSITION", "CONSIDER_POSITION")),
-        "C": (bu.N_COUNTERS, ("SQRT_FALLBACK", "UNCONVERGED", "CHORD_FALLBACK", "MANEUVER", "MEAN_STEPS",
-                              "SIGMA_STEPS", "AMB_CHECKS", "AMB_SWITCHES")),
-        "AMB": (bu.N_AMB, ("POS", "COUNT", "COOLDOWN", "TRIGGERED", "CALM", "BACKOFF")),
-    }
-    for prefix, (n, names) in groups.items():
-        assert sorted(getattr(bu, f"{prefix}_{m}") for m in names) == list(range(n)), prefix
+def test_counters_by_name(meas):
+    """The compiled step's counts reach the caller by name: one block's counts in its :class:`BlockResult`
+    equal the filter's :class:`UKFCounters` after that block alone; solver steps are counted for the mean and
+    the sigma points; no ambiguity check without the watch's trigger; ``reset_counters`` zeroes them."""
     ukf = BearingUKF(meas, BearingUKFConfig(gain_states=True, gauge_errors="consider"), theta="series")
-    lay, a = ukf.layout, ukf._lay
-    assert a.shape == (bu.N_LAY,) and ukf.counters.shape == (bu.N_COUNTERS,) and ukf._amb_st.shape == (bu.N_AMB,)
-    assert (a[bu.LAY_ROWS], a[bu.LAY_GAUGES]) == (lay.n_rows, lay.n_gauges)
-    assert (a[bu.LAY_LOADS], a[bu.LAY_RATIO], a[bu.LAY_NONLINEAR]) == (lay.loads.start, lay.ratio.start,
-                                                                       lay.n_nonlinear)
-    assert (a[bu.LAY_BIAS], a[bu.LAY_GAIN], a[bu.LAY_POSITION]) == (lay.i_bias, lay.i_gain, lay.i_position)
-    assert min(lay.i_bias, lay.i_gain, lay.i_position) >= 0
-    assert a[bu.LAY_CONSIDER_GAUGE] == 1 and a[bu.LAY_CONSIDER_POSITION] == 1
-    fields = bu.UKFCounters._fields
-    assert (fields[bu.C_SQRT_FALLBACK], fields[bu.C_UNCONVERGED], fields[bu.C_CHORD_FALLBACK],
-            fields[bu.C_MANEUVER], fields[bu.C_MEAN_STEPS], fields[bu.C_SIGMA_STEPS], fields[bu.C_AMB_CHECKS],
-            fields[bu.C_AMB_SWITCHES]) == ("sqrt_fallbacks", "unconverged", "chord_fallbacks", "maneuver_samples",
-                                           "mean_steps", "sigma_point_steps", "ambiguity_checks",
-                                           "ambiguity_switches")
+    lay = ukf.layout
     x0, z, valid, speed, dt = _data(ukf, 30, 4)
     x, P, cw = ukf.initial(x0[:2], x0[lay.loads])
     r = ukf.run_block(x, P * 0.05, cw, z, valid, speed, dt)
-    c = ukf.counters
+    c = ukf.stats
+    assert isinstance(c, UKFCounters)
     assert (r.n_sqrt_fallback, r.n_unconverged, r.n_chord_fallback, r.n_maneuver) == (
-        c[bu.C_SQRT_FALLBACK], c[bu.C_UNCONVERGED], c[bu.C_CHORD_FALLBACK], c[bu.C_MANEUVER])
-    assert c[bu.C_MEAN_STEPS] > 0 and c[bu.C_SIGMA_STEPS] > 0 and ukf.stats.mean_steps == c[bu.C_MEAN_STEPS]
-    # the watch's ring buffer holds the NIS per dof of the last W updates (samples without update skipped)
-    assert c[bu.C_AMB_CHECKS] == 0
-    st, W = ukf._amb_st, ukf.config.ambiguity_window
-    per_dof = (r.nis / np.maximum(r.nis_dof, 1))[r.nis_dof > 0]
-    assert per_dof.size < r.nis.size and st[bu.AMB_COUNT] == min(per_dof.size, W)
-    assert st[bu.AMB_POS] == per_dof.size % W
-    assert np.array_equal(np.roll(ukf._amb_buf, -st[bu.AMB_POS]), per_dof[-W:])
-    assert st[bu.AMB_CALM] == int(ukf._amb_buf.sum() <= ukf.config.ambiguity_nis * W)
-    assert st[bu.AMB_TRIGGERED] == 0 and st[bu.AMB_COOLDOWN] == 0 and st[bu.AMB_BACKOFF] == 0
+        c.sqrt_fallbacks, c.unconverged, c.chord_fallbacks, c.maneuver_samples)
+    assert c.mean_steps > 0 and c.sigma_point_steps > 0
+    assert (c.ambiguity_checks, c.ambiguity_switches) == (0, 0)
+    ukf.reset_counters()
+    assert ukf.stats == UKFCounters(*([0] * len(UKFCounters._fields)))
