@@ -149,5 +149,6 @@ def run(args) -> int:
             print(f"    {line}")
     print(f"tables:    {_relative(res.tables['markdown'])}, {_relative(res.tables['csv'])}")
     print("plots:     " + ", ".join(_relative(p) for lg in res.logs for p in lg["plots"]))
-    print(f"took {res.wall_s:.0f} s (with the first run's FE study and compilation)")
+    print(f"took {res.wall_s:.0f} s (a machine's first run includes the FE study and the compilation; both are "
+          f"cached for the next)")
     return 0
