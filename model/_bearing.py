@@ -399,6 +399,28 @@ def bearing_to_dict(b: Bearing) -> dict[str, Any]:
     }
 
 
+
+def bearing_hash(b: Bearing) -> str:
+    """Content hash of a bearing description (16 hex digits): everything of :func:`bearing_to_dict` but the
+    name, numbers to 12 significant digits, so that a bearing built in code and the same bearing read back
+    from its TOML (degree conversions) hash alike, and any change of geometry, material or limit does not.
+    Logs, ring files and calibrations record it with the name, to refuse use with another bearing."""
+    import hashlib
+    import json
+
+    def canon(v):
+        if isinstance(v, dict):
+            return {k: canon(v[k]) for k in sorted(v)}
+        if isinstance(v, (list, tuple)):
+            return [canon(a) for a in v]
+        if isinstance(v, float):
+            return format(v, ".12g")
+        return v
+
+    d = bearing_to_dict(b)
+    d.pop("name")
+    return hashlib.sha256(json.dumps(canon(d), sort_keys=True).encode()).hexdigest()[:16]
+
 # --------------------------------------------------------------------------------------------------
 # Flattened per-ball arrays used by the vectorised model
 # --------------------------------------------------------------------------------------------------

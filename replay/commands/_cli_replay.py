@@ -41,6 +41,9 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--csv", help="estimates as CSV (t_s,Fx,...,sigma_Fx,...,nis,...; written atomically)")
     p.add_argument("--duration", type=float, default=None, help="replay only the first DURATION s")
     p.add_argument("--recover", action="store_true", help="skip damaged chunks of the log (logged)")
+    p.add_argument("--allow-other-bearing", action="store_true",
+                   help="estimate a log recorded for another bearing (name or content hash) than the one in use: "
+                   "a warning instead of the error")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.add_argument("--rrd", metavar="OUT.rrd", help="Rerun recording for offline review (written atomically; "
                    "docs/recordings.md): open with `rerun OUT.rrd`, summarise with `flexbearing inspect`")
@@ -93,10 +96,11 @@ def run(args) -> int:
         if out is not None and Path(out).resolve() == path.resolve():
             raise ValueError(f"{opt} {out}: is the input log; write the output to another path")
     cfg = load_replay_config(args.config, args.shapes, args.calibration)
-    if args.recover:
+    if args.recover or args.allow_other_bearing:
         from dataclasses import replace
 
-        cfg = replace(cfg, recover=True)
+        cfg = replace(cfg, recover=cfg.recover or args.recover,
+                      allow_other_bearing=cfg.allow_other_bearing or args.allow_other_bearing)
     ukf = build_ukf(cfg)
     with open_log(path, recover=cfg.recover) as lg:
         t0_ns = lg.info().time_origin_ns or 0

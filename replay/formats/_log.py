@@ -168,6 +168,9 @@ class LogMetadata:
     seed: int | None = None
     #: Truth model that produced the simulated data (simulated logs only).
     truth_model: str | None = None
+    #: Content hash of the bearing description (:func:`flexbearing.model.bearing_hash`); None: not recorded
+    #: (logs from elsewhere, or written before the hash was).
+    bearing_hash: str | None = None
     #: Other string key/value pairs stored verbatim.
     extra: dict[str, str] = field(default_factory=dict)
 
@@ -195,7 +198,7 @@ class LogMetadata:
             "time_origin": "first /strain sample",
             "units": json.dumps(units),
         }
-        for key in ("scenario", "seed", "truth_model"):
+        for key in ("scenario", "seed", "truth_model", "bearing_hash"):
             value = getattr(self, key)
             if value is not None:
                 rec[key] = str(value)
@@ -214,7 +217,7 @@ class LogMetadata:
 
         known = {"format", "format_version", "bearing", "sample_rate_hz", "n_gauges", "gauges",
                  "strain_units", "saturation_strain", "time_origin", "units", "scenario", "seed",
-                 "truth_model"}
+                 "truth_model", "bearing_hash"}
         try:
             rate = float(data["sample_rate_hz"])
         except KeyError:
@@ -252,8 +255,32 @@ class LogMetadata:
         return cls(bearing=data.get("bearing", ""), sample_rate_hz=rate, gauges=gauges,
                    strain_units=units, saturation_strain=sat, scenario=data.get("scenario"),
                    seed=int(seed) if seed not in (None, "") else None,
-                   truth_model=data.get("truth_model"),
+                   truth_model=data.get("truth_model"), bearing_hash=data.get("bearing_hash") or None,
                    extra={k: v for k, v in data.items() if k not in known})
+
+    def check_bearing(self, bearing, path, allow_other: bool = False) -> str | None:
+        """Whether this log was recorded for ``bearing`` (a :class:`flexbearing.model.Bearing`): a recorded
+        name or content hash that differs is an error naming both (:class:`ValueError`), unless
+        ``allow_other``, then a warning; a log that records neither gets a warning. Returns the warning (one
+        line) or None."""
+        from flexbearing.model import bearing_hash
+
+        h = bearing_hash(bearing)
+        if not self.bearing and not self.bearing_hash:
+            return (f"{path}: the log records no bearing; assumed to be {bearing.name!r} (hash {h}), the "
+                    f"bearing in use")
+        name_ok = not self.bearing or self.bearing == bearing.name
+        hash_ok = not self.bearing_hash or self.bearing_hash == h
+        if name_ok and hash_ok:
+            return None
+        rec_name = repr(self.bearing) if self.bearing else "(no name)"
+        rec_hash = self.bearing_hash or "not recorded"
+        msg = (f"{path}: recorded for bearing {rec_name} (hash {rec_hash}), but the bearing in use is "
+               f"{bearing.name!r} (hash {h})")
+        if not allow_other:
+            raise ValueError(msg + "; estimate it with its own bearing, or allow this explicitly "
+                             "(--allow-other-bearing, allow_other_bearing=True)")
+        return msg + ": allowed (--allow-other-bearing)"
 
 
 

@@ -23,6 +23,7 @@ chunk :attr:`EstimateStream.summary` is the dict that ``flexbearing replay --jso
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -37,7 +38,9 @@ from flexbearing.estimator import (BearingMHE, BearingTracker, BearingUKF, Gauge
 from ._accuracy import LoadAccuracy, TruthStream, nees
 from ..formats._estimates import EstimateChunk, csv_header
 from ..formats._log import open_log
-from ._replay import ReplayConfig, build_ukf, load_replay_config, with_calibration
+from ._replay import ReplayConfig, build_ukf, described_bearing, load_replay_config, with_calibration
+
+_log = logging.getLogger("flexbearing.replay.pipeline")
 
 __all__ = ["Estimate", "EstimateStream", "estimate", "estimate_blocks", "replay", "resolve_inputs"]
 
@@ -182,6 +185,10 @@ class EstimateStream:
         with open_log(path, recover=config.recover) as lg:
             info = lg.info()
             meta = lg.metadata
+            other = meta.check_bearing(described_bearing(ukf, config), path, config.allow_other_bearing)
+            if other is not None:
+                _log.warning(other)
+                self.warnings.append(other)
             if meta.n_gauges != ukf.n_gauges:
                 raise ValueError(f"{path}: the log has {meta.n_gauges} gauges, the measurement model "
                                  f"{ukf.n_gauges} (gauge layout of the estimator's bearing)")

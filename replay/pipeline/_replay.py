@@ -45,6 +45,9 @@ class ReplayConfig:
     theta: str = "table"
     #: Read the log in recovery mode (skip damaged chunks, logged).
     recover: bool = False
+    #: Estimate a log recorded for another bearing (name or content hash) than the one in use: a warning in
+    #: the run's ``warnings`` instead of an error.
+    allow_other_bearing: bool = False
     #: Gauge calibration of the instrumented bearing (``flexbearing calibrate``; ``[calibration]`` table or
     #: ``--calibration FILE``), applied to the estimator's bearing and strain model; None: nominal gauges.
     calibration: GaugeCalibration | None = None
@@ -93,7 +96,7 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None,
     if shapes is not None:
         ukf = ukf.replace(shapes=int(shapes))
     rp = dict(d.get("replay", {}))
-    known = {"theta", "recover", "model_error_loads"}
+    known = {"theta", "recover", "allow_other_bearing", "model_error_loads"}
     if set(rp) - known:
         raise ConfigError(f"{path}: [replay]: unknown key(s) {sorted(set(rp) - known)}; known: {sorted(known)}")
     if rp.get("theta", "table") not in ("table", "series"):
@@ -155,6 +158,15 @@ def build_ukf(config: ReplayConfig = ReplayConfig()) -> BearingUKF:
         bearing, strain = config.calibration.apply(bearing, strain)
     meas = StrainMeasurement(ball_set(bearing), ring, strain)
     return BearingUKF(meas, config.ukf, theta=config.theta)
+
+
+def described_bearing(ukf: BearingUKF, config: ReplayConfig):
+    """The bearing as described (before calibration) that a UKF built by :func:`build_ukf` or
+    :func:`resolve_inputs` with ``config`` estimates: its bearing without the calibration's interference."""
+    b = ukf.measurement.balls.bearing
+    if config.calibration is None:
+        return b
+    return b.replace(axial_interference=b.axial_interference - config.calibration.interference)
 
 
 def file_sha256(path) -> str:

@@ -55,7 +55,7 @@ from scipy import signal
 
 from flexbearing.model import (
     BallSet, Bearing, GaugeLayout, RaceCompliance, RingModel, StrainMeasurement, StrainModel, ball_set,
-    capacity, loaded_cage_ratio, nominal_cage_ratio, solve_flexible, solve_reference)
+    bearing_hash, capacity, loaded_cage_ratio, nominal_cage_ratio, solve_flexible, solve_reference)
 
 __all__ = [
     "AntiAlias", "CapacityError", "DeviatedBearing", "DeviationSpec", "Deviations", "FaultSpec", "SCENARIOS", "STREAMS",
@@ -869,7 +869,8 @@ class _Output:
         gauges = tuple(Gauge(azimuth_rad=float(lay.azimuth[g]), row=int(lay.row[g]), axial_m=float(lay.z[g]),
                              gauge_factor=float(lay.gauge_factor[g]),
                              name=lay.names[g] if lay.names else f"g{g}") for g in range(lay.n))
-        self.meta = LogMetadata(bearing=bundle.bearing.name, sample_rate_hz=self.fs, gauges=gauges,
+        self.meta = LogMetadata(bearing=bundle.bearing.name, bearing_hash=bearing_hash(bundle.bearing),
+                                sample_rate_hz=self.fs, gauges=gauges,
                                 scenario=sc.name, seed=int(seed), truth_model=truth_model,
                                 extra={"simulator": "flexbearing.replay.simulator._simulate",
                                        "duration_s": repr(T),

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from flexbearing.model import (
-    ball_set, capacity, loaded_cage_ratio, solve_flexible, solve_reference, solve_rigid)
+    ball_set, bearing_hash, capacity, loaded_cage_ratio, solve_flexible, solve_reference, solve_rigid)
 from flexbearing.replay import (
     SCENARIOS, AntiAlias, CapacityError, DeviatedBearing, DeviationSpec, Scenario, SensorSpec,
     SimSettings, draw_deviations, draw_sensor, open_log, shortcut_error, simulate, slip_function)
@@ -62,6 +62,8 @@ def test_log_reads_back(truth_models, rig):
     assert info.gaps == [] and info.problems == [] and info.has_truth
     md = info.metadata
     assert (md.scenario, md.seed, md.truth_model) == ("rig-case-1", 7, "reference")
+    # the bearing it was simulated for: name and content hash (docs/log-format.md)
+    assert (md.bearing, md.bearing_hash) == (truth_models.bearing.name, bearing_hash(truth_models.bearing))
     # the nominal gauge positions, not the displaced ones
     np.testing.assert_array_equal([g.azimuth_rad for g in md.gauges], truth_models.layout.azimuth)
     np.testing.assert_array_equal([g.axial_m for g in md.gauges], truth_models.layout.z)

@@ -1,0 +1,89 @@
+"""Which bearing a log was recorded for: the content hash, the metadata key, and the estimators' check
+(docs/log-format.md). A log of another bearing is an error naming both unless explicitly allowed."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+import flexbearing as fb
+from flexbearing.model import bearing_from_dict, bearing_hash, bearing_to_dict, hbu3
+from flexbearing.replay import LogMetadata, StrainLogWriter, load_bearing, open_log
+from flexbearing.replay.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+RIG = ROOT / "recordings" / "rig-case-1.mcap"
+EXAMPLES = ROOT / "docs" / "examples"
+OTHER_HASH = "0123456789abcdef"
+
+
+def test_bearing_hash_is_the_content_not_the_name():
+    b = hbu3()
+    h = bearing_hash(b)
+    assert len(h) == 16 and int(h, 16) >= 0
+    # the same bearing through its TOML form (degree conversions) and the shipped example file
+    assert bearing_hash(bearing_from_dict(bearing_to_dict(b))) == h
+    assert bearing_hash(load_bearing(EXAMPLES / "hbu3.toml")) == h
+    assert bearing_hash(dataclasses.replace(b, name="renamed")) == h
+    # any change of the description changes it
+    assert bearing_hash(b.replace(axial_interference=b.axial_interference + 1e-6)) != h
+    d = bearing_to_dict(b)
+    d["rows"][0]["n_balls"] += 1
+    assert bearing_hash(bearing_from_dict(d)) != h
+    assert bearing_hash(load_bearing(EXAMPLES / "deep-groove-209.toml")) != h
+
+
+def test_metadata_records_the_hash_and_checks_the_bearing():
+    with open_log(RIG) as lg:
+        meta = lg.metadata
+    assert meta.bearing == "HBU3" and meta.bearing_hash is None  # shipped before the hash: checked by name
+    rec = dataclasses.replace(meta, bearing_hash=bearing_hash(hbu3())).to_record()
+    back = LogMetadata.from_record(rec)
+    assert back.bearing_hash == bearing_hash(hbu3()) and "bearing_hash" not in back.extra
+    assert back.check_bearing(hbu3(), "log.mcap") is None
+    other = dataclasses.replace(hbu3(), name="B2")
+    with pytest.raises(ValueError, match=r"log.mcap: recorded for bearing 'HBU3' \(hash [0-9a-f]{16}\), but the "
+                                         r"bearing in use is 'B2' \(hash [0-9a-f]{16}\)"):
+        back.check_bearing(other, "log.mcap")
+    # the same name with another content is refused too
+    with pytest.raises(ValueError, match=OTHER_HASH):
+        dataclasses.replace(back, bearing_hash=OTHER_HASH).check_bearing(hbu3(), "log.mcap")
+    assert "allowed" in back.check_bearing(other, "log.mcap", allow_other=True)
+    anon = dataclasses.replace(back, bearing="", bearing_hash=None)
+    assert "records no bearing" in anon.check_bearing(hbu3(), "log.mcap")
+
+
+def _copy_with_metadata(dst, t_end, **changes):
+    """The first ``t_end`` seconds of the shipped rig-case-1 log (strain and shaft) under other metadata."""
+    with open_log(RIG) as lg:
+        meta = dataclasses.replace(lg.metadata, **changes)
+        blocks = list(lg.iter_blocks(t_end=t_end))
+    with StrainLogWriter(dst, meta) as w:
+        for b in blocks:
+            w.write_strain(float(b.t[0]), b.strain)
+            w.write_shaft(float(b.t[0]), b.shaft_angle, b.shaft_speed)
+    return dst
+
+
+def test_estimators_refuse_a_log_of_another_bearing(fe_cache, tmp_path, capsys):
+    log = _copy_with_metadata(tmp_path / "other.mcap", 0.6, bearing="B2", bearing_hash=OTHER_HASH)
+    both = r"recorded for bearing 'B2' \(hash 0123456789abcdef\), but the bearing in use is 'HBU3'"
+    with pytest.raises(ValueError, match=both):
+        fb.estimate(log)
+    assert main(["replay", str(log), "--json"]) == 2
+    err = capsys.readouterr().err
+    assert "'B2'" in err and "'HBU3'" in err and len(err.strip().splitlines()) == 1
+    est = fb.estimate(log, config=fb.ReplayConfig(allow_other_bearing=True))
+    assert est.loads.shape[0] > 0
+    assert any("'B2'" in w and "allowed" in w for w in est.summary["warnings"])
+    assert main(["replay", str(log), "--json", "--allow-other-bearing"]) == 0
+    assert any("allowed" in w for w in json.loads(capsys.readouterr().out)["warnings"])
+
+
+def test_a_log_without_bearing_is_estimated_with_a_warning(fe_cache, tmp_path):
+    log = _copy_with_metadata(tmp_path / "anon.mcap", 0.6, bearing="", bearing_hash=None)
+    est = fb.estimate(log)
+    assert any("records no bearing" in w for w in est.summary["warnings"])
