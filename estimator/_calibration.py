@@ -43,7 +43,7 @@ from typing import Callable
 
 import numpy as np
 
-from flexbearing.model import BallSet, Bearing, RingModel, StrainModel, ball_set, solve_flexible
+from flexbearing.model import BallSet, Bearing, RingModel, StrainModel, ball_set, bearing_hash, solve_flexible
 
 log = logging.getLogger("flexbearing.calibrate")
 
@@ -122,6 +122,10 @@ class GaugeCalibration:
     #: Ring shapes M of the model the fit used (0: rigid or not recorded); a replay with another M is
     #: warned about.
     shapes: int = 0
+    #: The bearing it was fitted for: its name and content hash (:func:`flexbearing.model.bearing_hash`);
+    #: "" if not recorded (then it is applied to any bearing with these gauges).
+    bearing: str = ""
+    bearing_hash: str = ""
 
     def __post_init__(self):
         if isinstance(self.names, str) or not all(isinstance(x, str) for x in self.names):
@@ -133,6 +137,9 @@ class GaugeCalibration:
             if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
                 raise ValueError(f"{name}: expected a finite number [m], got {v!r}")
             object.__setattr__(self, name, float(v))
+        for name in ("bearing", "bearing_hash"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"{name}: expected a string, got {getattr(self, name)!r}")
         for name in ("n_samples", "shapes"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
@@ -158,8 +165,27 @@ class GaugeCalibration:
             return 0.29e-3
         return max(10e-6, float(np.sqrt(np.mean(self.sigma_dz ** 2))))
 
-    def apply(self, bearing: Bearing, strain: StrainModel) -> tuple[Bearing, StrainModel]:
-        """The calibrated bearing (interference) and strain model (gains, positions)."""
+    def check_bearing(self, bearing: Bearing, allow_other: bool = False) -> str | None:
+        """Whether this calibration was fitted for ``bearing`` (as described, before calibration): a recorded
+        name or content hash that differs is an error naming both (:class:`ValueError`), or with
+        ``allow_other`` the returned warning (one line); None when it matches or records no bearing."""
+        from flexbearing.model import bearing_hash
+
+        h = bearing_hash(bearing)
+        if (not self.bearing or self.bearing == bearing.name) and (not self.bearing_hash or self.bearing_hash == h):
+            return None
+        msg = (f"calibration: fitted for bearing {self.bearing or '(no name)'!r} (hash "
+               f"{self.bearing_hash or 'not recorded'}), but the bearing in use is {bearing.name!r} (hash {h})")
+        if not allow_other:
+            raise ValueError(msg + "; calibrate this bearing, or allow this explicitly (--allow-other-bearing, "
+                             "allow_other_bearing=True)")
+        return msg + ": allowed (--allow-other-bearing)"
+
+    def apply(self, bearing: Bearing, strain: StrainModel,
+              allow_other_bearing: bool = False) -> tuple[Bearing, StrainModel]:
+        """The calibrated bearing (interference) and strain model (gains, positions). ``bearing`` is the
+        bearing as described; one that is not the calibration's is refused (:meth:`check_bearing`)."""
+        self.check_bearing(bearing, allow_other_bearing)
         if strain.layout.names and tuple(strain.layout.names) != tuple(self.names):
             raise ValueError(f"calibration: gauge names {list(self.names)} do not match the gauges of the strain "
                              f"model {list(strain.layout.names)}")
@@ -172,14 +198,14 @@ class GaugeCalibration:
                 "sigma_gain": self.sigma_gain.tolist(), "sigma_dz_m": self.sigma_dz.tolist(),
                 "sigma_dpsi_rad": self.sigma_dpsi.tolist(), "sigma_interference_m": float(self.sigma_interference),
                 "residual_rms": self.residual_rms.tolist(), "n_samples": int(self.n_samples),
-                "shapes": int(self.shapes)}
+                "shapes": int(self.shapes), "bearing": self.bearing, "bearing_hash": self.bearing_hash}
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "[calibration]") -> "GaugeCalibration":
         keys = {"names": "names", "gain": "gain", "dz_m": "dz", "dpsi_rad": "dpsi", "interference_m": "interference",
                 "sigma_gain": "sigma_gain", "sigma_dz_m": "sigma_dz", "sigma_dpsi_rad": "sigma_dpsi",
                 "sigma_interference_m": "sigma_interference", "residual_rms": "residual_rms",
-                "n_samples": "n_samples", "shapes": "shapes"}
+                "n_samples": "n_samples", "shapes": "shapes", "bearing": "bearing", "bearing_hash": "bearing_hash"}
         unknown = sorted(set(d) - set(keys))
         if unknown:
             raise ValueError(f"{where}: unknown key(s) {unknown}; expected {sorted(keys)}")
@@ -346,4 +372,5 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
         log.warning("calibration: circumferential shifts of %s at the edge of the search range ±%.3g m",
                     ", ".join(np.array(names)[edge]), prior.circumferential_range)
     return GaugeCalibration(names, gain, dz, dpsi, float(di), sg, sdz, sdp, float(sig_di), rms, int(ok.sum()),
-                            shapes=int(getattr(ring, "M", 0) or 0))
+                            shapes=int(getattr(ring, "M", 0) or 0), bearing=bearing.name,
+                            bearing_hash=bearing_hash(bearing))

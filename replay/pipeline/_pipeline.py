@@ -185,10 +185,12 @@ class EstimateStream:
         with open_log(path, recover=config.recover) as lg:
             info = lg.info()
             meta = lg.metadata
-            other = meta.check_bearing(described_bearing(ukf, config), path, config.allow_other_bearing)
-            if other is not None:
-                _log.warning(other)
-                self.warnings.append(other)
+            described = described_bearing(ukf, config)
+            for other in (meta.check_bearing(described, path, config.allow_other_bearing),
+                          None if config.calibration is None else config.calibration.check_bearing(described, True)):
+                if other is not None:
+                    _log.warning(other)
+                    self.warnings.append(other)
             if meta.n_gauges != ukf.n_gauges:
                 raise ValueError(f"{path}: the log has {meta.n_gauges} gauges, the measurement model "
                                  f"{ukf.n_gauges} (gauge layout of the estimator's bearing)")
@@ -433,7 +435,8 @@ def resolve_inputs(bearing, calibration, config, measurement, shapes=None):
             raise ValueError(f"bearing {bearing.name!r} differs from the measurement model's bearing "
                              f"{measurement.balls.bearing.name!r}")
         if config.calibration is not None:
-            b, s = config.calibration.apply(measurement.balls.bearing, measurement.strain)
+            b, s = config.calibration.apply(measurement.balls.bearing, measurement.strain,
+                                            config.allow_other_bearing)
             from flexbearing.model import ball_set
 
             measurement = StrainMeasurement(ball_set(b), measurement.ring, s)

@@ -155,7 +155,7 @@ def build_ukf(config: ReplayConfig = ReplayConfig()) -> BearingUKF:
         ring = ring.without_uniform()
     bearing, strain = hbu3(), default_strain_model()
     if config.calibration is not None:
-        bearing, strain = config.calibration.apply(bearing, strain)
+        bearing, strain = config.calibration.apply(bearing, strain, config.allow_other_bearing)
     meas = StrainMeasurement(ball_set(bearing), ring, strain)
     return BearingUKF(meas, config.ukf, theta=config.theta)
 

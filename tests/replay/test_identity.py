@@ -87,3 +87,25 @@ def test_a_log_without_bearing_is_estimated_with_a_warning(fe_cache, tmp_path):
     log = _copy_with_metadata(tmp_path / "anon.mcap", 0.6, bearing="", bearing_hash=None)
     est = fb.estimate(log)
     assert any("records no bearing" in w for w in est.summary["warnings"])
+
+
+def test_calibration_records_its_bearing_and_is_refused_by_another(tmp_path):
+    from flexbearing.estimator import GaugeCalibration
+    from flexbearing.replay import read_calibration, write_calibration
+
+    names = tuple(f"g{i}" for i in range(8))
+    b = hbu3()
+    cal = GaugeCalibration(names, [1.0] * 8, [0.0] * 8, [0.0] * 8, 1e-6, bearing=b.name,
+                           bearing_hash=bearing_hash(b))
+    write_calibration(cal, tmp_path / "cal.toml")
+    back = read_calibration(tmp_path / "cal.toml")
+    assert (back.bearing, back.bearing_hash) == (b.name, bearing_hash(b))
+    assert back.check_bearing(b) is None
+    other = b.replace(axial_interference=b.axial_interference + 2e-6)
+    with pytest.raises(ValueError, match=r"calibration: fitted for bearing 'HBU3' \(hash [0-9a-f]{16}\), but the "
+                                         r"bearing in use is 'HBU3' \(hash [0-9a-f]{16}\)"):
+        back.check_bearing(other)
+    assert "allowed" in back.check_bearing(other, allow_other=True)
+    # a calibration that records no bearing (written before it was recorded) applies to any
+    legacy = GaugeCalibration(names, [1.0] * 8, [0.0] * 8, [0.0] * 8)
+    assert legacy.check_bearing(other) is None
