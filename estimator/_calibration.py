@@ -43,7 +43,8 @@ from typing import Callable
 
 import numpy as np
 
-from flexbearing.model import BallSet, Bearing, RingModel, StrainModel, ball_set, bearing_hash, solve_flexible
+from flexbearing.model import (BallSet, Bearing, RingModel, StrainModel, ball_set, bearing_hash, check_recorded_bearing,
+                               solve_flexible)
 
 log = logging.getLogger("flexbearing.calibrate")
 
@@ -169,17 +170,8 @@ class GaugeCalibration:
         """Whether this calibration was fitted for ``bearing`` (as described, before calibration): a recorded
         name or content hash that differs is an error naming both (:class:`ValueError`), or with
         ``allow_other`` the returned warning (one line); None when it matches or records no bearing."""
-        from flexbearing.model import bearing_hash
-
-        h = bearing_hash(bearing)
-        if (not self.bearing or self.bearing == bearing.name) and (not self.bearing_hash or self.bearing_hash == h):
-            return None
-        msg = (f"calibration: fitted for bearing {self.bearing or '(no name)'!r} (hash "
-               f"{self.bearing_hash or 'not recorded'}), but the bearing in use is {bearing.name!r} (hash {h})")
-        if not allow_other:
-            raise ValueError(msg + "; calibrate this bearing, or allow this explicitly (--allow-other-bearing, "
-                             "allow_other_bearing=True)")
-        return msg + ": allowed (--allow-other-bearing)"
+        return check_recorded_bearing(self.bearing, self.bearing_hash, bearing, "calibration: fitted",
+                                      "calibrate this bearing", allow_other)
 
     def apply(self, bearing: Bearing, strain: StrainModel,
               allow_other_bearing: bool = False) -> tuple[Bearing, StrainModel]:

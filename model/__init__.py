@@ -25,6 +25,7 @@ from ._bearing import (
     ball_set,
     bearing_from_dict,
     bearing_hash,
+    check_recorded_bearing,
     bearing_to_dict,
     hbu3,
     row_from_catalogue,
@@ -101,7 +102,7 @@ __all__ = [
     # bearing, Hertz contact, rigid model (§2)
     "BallSet", "BallState", "Bearing", "Capacity", "ConfigError", "Contact", "DISPLACEMENT_NAMES",
     "EquilibriumError", "LOAD_NAMES", "Material", "Row", "Solution", "ball_set", "ball_state",
-    "bearing_from_dict", "bearing_hash", "bearing_to_dict", "capacity", "contact", "default_free", "hbu3",
+    "bearing_from_dict", "bearing_hash", "bearing_to_dict", "check_recorded_bearing", "capacity", "contact", "default_free", "hbu3",
     "kinematics", "reference_radius", "row_from_catalogue", "series", "solve", "solve_rigid",
     # cage kinematics
     "ball_spacing", "bpfo", "cage_ratio", "integrate_cage", "loaded_cage_ratio", "nominal_cage_ratio",

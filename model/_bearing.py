@@ -421,6 +421,23 @@ def bearing_hash(b: Bearing) -> str:
     d.pop("name")
     return hashlib.sha256(json.dumps(canon(d), sort_keys=True).encode()).hexdigest()[:16]
 
+
+def check_recorded_bearing(name: str, content_hash: str, bearing: Bearing, what: str, remedy: str,
+                           allow_other: bool = False) -> str | None:
+    """The one check of a recorded bearing (a log's, a calibration's: ``name`` and ``content_hash``, "" or
+    None when not recorded) against the ``bearing`` in use. A recorded name or hash that differs is a
+    :class:`ValueError` naming both (``what``: the message's start, e.g. "LOG: recorded"; ``remedy``: what
+    to do), or with ``allow_other`` the returned one-line warning; None when they agree."""
+    h = bearing_hash(bearing)
+    if (not name or name == bearing.name) and (not content_hash or content_hash == h):
+        return None
+    msg = (f"{what} for bearing {repr(name) if name else '(no name)'} (hash {content_hash or 'not recorded'}), "
+           f"but the bearing in use is {bearing.name!r} (hash {h})")
+    if not allow_other:
+        raise ValueError(f"{msg}; {remedy}, or allow this explicitly (--allow-other-bearing, "
+                         f"allow_other_bearing=True)")
+    return msg + ": allowed (--allow-other-bearing)"
+
 # --------------------------------------------------------------------------------------------------
 # Flattened per-ball arrays used by the vectorised model
 # --------------------------------------------------------------------------------------------------

@@ -263,24 +263,13 @@ class LogMetadata:
         name or content hash that differs is an error naming both (:class:`ValueError`), unless
         ``allow_other``, then a warning; a log that records neither gets a warning. Returns the warning (one
         line) or None."""
-        from flexbearing.model import bearing_hash
+        from flexbearing.model import bearing_hash, check_recorded_bearing
 
-        h = bearing_hash(bearing)
         if not self.bearing and not self.bearing_hash:
-            return (f"{path}: the log records no bearing; assumed to be {bearing.name!r} (hash {h}), the "
-                    f"bearing in use")
-        name_ok = not self.bearing or self.bearing == bearing.name
-        hash_ok = not self.bearing_hash or self.bearing_hash == h
-        if name_ok and hash_ok:
-            return None
-        rec_name = repr(self.bearing) if self.bearing else "(no name)"
-        rec_hash = self.bearing_hash or "not recorded"
-        msg = (f"{path}: recorded for bearing {rec_name} (hash {rec_hash}), but the bearing in use is "
-               f"{bearing.name!r} (hash {h})")
-        if not allow_other:
-            raise ValueError(msg + "; estimate it with its own bearing, or allow this explicitly "
-                             "(--allow-other-bearing, allow_other_bearing=True)")
-        return msg + ": allowed (--allow-other-bearing)"
+            return (f"{path}: the log records no bearing; assumed to be {bearing.name!r} (hash "
+                    f"{bearing_hash(bearing)}), the bearing in use")
+        return check_recorded_bearing(self.bearing, self.bearing_hash, bearing, f"{path}: recorded",
+                                      "estimate it with its own bearing", allow_other)
 
 
 
