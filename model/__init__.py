@@ -70,11 +70,25 @@ from ._observability import (
 from ._reference import RaceCompliance, solve_reference
 from ._ring import SHARED_RADIAL, FitError, RingModel, fit_raceway_model, fit_report, fit_ring_model, shapes
 from ._strain import GaugeLayout, StrainModel, default_layout, strain_interpolation_error
+from ._instrumented import (
+    InstrumentedBearing,
+    Raceway,
+    RingGeometry,
+    default_gauges,
+    derive_gauges,
+    derive_ring_geometry,
+    hbu3_raceways,
+    hertz_patch,
+    instrument,
+    instrumented_from_dict,
+    instrumented_hbu3,
+    instrumented_to_dict,
+    plain_ring,
+)
 
 #: Names of the FE study (model/_fe.py), imported on first use: the module imports scikit-fem.
 _LAZY_FE = (
-    "FESettings", "FEStudy", "Raceway", "RingGeometry", "build_ring_model", "default_gauges", "elasticity_matrix",
-    "hbu3_raceways", "hertz_patch", "interpolate_race", "modal_compliance", "plain_ring",
+    "FESettings", "FEStudy", "build_ring_model", "elasticity_matrix", "interpolate_race", "modal_compliance",
     "ring_theory_compliance", "run_fe_study",
 )
 
@@ -115,6 +129,10 @@ __all__ = [
     "DELTA_UNITS", "LOAD_UNITS", "Observability", "SignSeparation", "analyse_observability", "cage_phases",
     "crlb_from_fisher", "fisher_information", "load_fisher", "observability", "phases_per_ball_pass",
     "pitch_units", "sign_separation", "spectrum",
+    # the instrumented bearing: outer ring and gauges of the FE study
+    "InstrumentedBearing", "Raceway", "RingGeometry", "default_gauges", "derive_gauges", "derive_ring_geometry",
+    "hbu3_raceways", "hertz_patch", "instrument", "instrumented_from_dict", "instrumented_hbu3",
+    "instrumented_to_dict", "plain_ring",
     # FE study of the outer ring (lazy)
     *_LAZY_FE,
 ]

@@ -260,7 +260,10 @@ def validate(b: Bearing, source: str = "bearing") -> None:
 
 _UNITS_DOC = "lengths in metres, angles in degrees (keys ending in _deg), moduli in pascals"
 
-_TOP_KEYS = {"name", "axial_interference", "hertz", "static_pressure_limit", "materials", "rows"}
+#: ``outer_ring``, ``gauges`` and ``fe`` belong to the instrumented bearing (:mod:`._instrumented`); the bearing
+#: itself ignores them.
+_TOP_KEYS = {"name", "axial_interference", "hertz", "static_pressure_limit", "materials", "rows", "outer_ring",
+             "gauges", "fe"}
 _MATERIAL_KEYS = {"inner_ring", "outer_ring", "ball"}
 _GROOVE_KEYS = {
     "name", "n_balls", "ball_diameter", "inner_groove_radius", "outer_groove_radius",
@@ -405,6 +408,14 @@ def bearing_hash(b: Bearing) -> str:
     name, numbers to 12 significant digits, so that a bearing built in code and the same bearing read back
     from its TOML (degree conversions) hash alike, and any change of geometry, material or limit does not.
     Logs, ring files and calibrations record it with the name, to refuse use with another bearing."""
+    d = bearing_to_dict(b)
+    d.pop("name")
+    return content_hash(d)
+
+
+def content_hash(d: Mapping[str, Any]) -> str:
+    """16 hex digits of SHA-256 over the JSON of ``d`` with sorted keys and floats to 12 significant digits
+    (the same description built in code and read back from TOML hashes alike)."""
     import hashlib
     import json
 
@@ -417,8 +428,6 @@ def bearing_hash(b: Bearing) -> str:
             return format(v, ".12g")
         return v
 
-    d = bearing_to_dict(b)
-    d.pop("name")
     return hashlib.sha256(json.dumps(canon(d), sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -66,7 +66,7 @@ from typing import Callable, NamedTuple, Optional
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.special import ellipe, ellipk, roots_jacobi
+from scipy.special import roots_jacobi
 
 from skfem import (Basis, BilinearForm, ElementHex1, ElementHex2,
                    ElementHexS2, FacetBasis, MeshHex1,
@@ -75,16 +75,13 @@ from skfem.assembly import Dofs
 from skfem.helpers import dot
 from skfem.models.elasticity import lame_parameters
 
+from ._instrumented import (Raceway, RingGeometry, default_gauges, hbu3_raceways, hertz_patch,  # noqa: F401
+                            plain_ring)
+
 __all__ = [
-    "RingGeometry",
-    "Raceway",
     "FESettings",
     "FEStudy",
     "RingModel",
-    "hertz_patch",
-    "hbu3_raceways",
-    "plain_ring",
-    "default_gauges",
     "build_ring_model",
     "run_fe_study",
     "modal_compliance",
@@ -100,250 +97,6 @@ _DEG = np.pi / 180.0
 # --------------------------------------------------------------------------
 # Inputs
 # --------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class RingGeometry:
-    """Outer ring of an HBU3-like wheel-bearing unit with a bolted flange.
-
-    Defaults are representative of a passenger-car HBU3 (the paper's CAD model
-    is not public): OD 88 mm, length 52 mm, an 8 mm thick flange disc to
-    100 mm diameter with four lugs to 140 mm diameter, bolts on a 124 mm
-    circle at 45, 135, 225, 315 deg.  The bolt stiffnesses stand for the
-    knuckle (§4.1.1: "spring connections at each of the bolt holes"); the
-    values are representative, not measured.  Use :func:`plain_ring` for the
-    axisymmetric ring on a radial elastic foundation (ring-theory check).
-    """
-
-    #: Bore radius [m]; the bore is a cylinder at the groove bottom
-    #: R_ref = R_o0 + r_o = 39.42 mm (grooves not resolved).
-    bore_radius: float = 39.42e-3
-    #: Outer radius of the ring body (gauge surface) [m].
-    outer_radius: float = 52.0e-3
-    #: Axial start (inboard end) of the ring [m].
-    z_min: float = -26.0e-3
-    #: Axial end (outboard end) of the ring [m].
-    z_max: float = 26.0e-3
-    #: Whether the ring carries the bolted flange (False: plain ring).
-    flange: bool = True
-    #: Axial position of the flange mid-plane [m].
-    flange_z: float = -1.0e-3
-    #: Axial thickness of flange disc and lugs [m].
-    flange_thickness: float = 8.0e-3
-    #: Outer radius of the continuous flange disc [m] (= outer_radius: lugs only).
-    flange_disc_radius: float = 55.0e-3
-    #: Outer radius of the bolt lugs [m].
-    lug_radius: float = 70.0e-3
-    #: Half of the angular width of each lug [rad].
-    lug_half_angle: float = 10.0 * _DEG
-    #: Azimuths of the bolts (= lug centres) [rad], psi = 0 along +x.
-    bolt_azimuths: tuple = (45.0 * _DEG, 135.0 * _DEG, 225.0 * _DEG, 315.0 * _DEG)
-    #: Radius of the bolt circle [m].
-    bolt_radius: float = 62.0e-3
-    #: Half-size of the square washer patch the bolt spring acts on [m]
-    #: (radial half-size; the angular half-size is this over bolt_radius).
-    washer_radius: float = 5.0e-3
-    #: Bolt spring stiffness, radial (along the bolt's radius vector) [N/m] per bolt.
-    bolt_k_radial: float = 2.0e8
-    #: Bolt spring stiffness, tangential [N/m] per bolt.
-    bolt_k_tangential: float = 2.0e8
-    #: Bolt spring stiffness, axial [N/m] per bolt.
-    bolt_k_axial: float = 5.0e8
-    #: Faces of the lug carrying the washer springs: "inboard" (knuckle side,
-    #: z = flange_z - t/2) or "both" (half the stiffness on each face).
-    bolt_faces: str = "inboard"
-    #: Radial elastic foundation on the outer cylinder [N/m^3] (pressure per
-    #: unit radial displacement); 0 for the flanged ring.
-    foundation_stiffness: float = 0.0
-    #: Tangential and axial foundation stiffness as a fraction of the radial
-    #: one [-]; only removes the torsion and axial rigid-body modes.
-    foundation_shear_ratio: float = 1.0e-4
-    #: Young's modulus [Pa].
-    youngs_modulus: float = 206.0e9
-    #: Poisson's ratio [-].
-    poisson_ratio: float = 0.3
-
-    def __post_init__(self):
-        if not self.bore_radius < self.outer_radius:
-            raise ValueError("bore_radius must be smaller than outer_radius")
-        if not self.z_min < self.z_max:
-            raise ValueError("z_min must be smaller than z_max")
-        if self.bolt_faces not in ("inboard", "both"):
-            raise ValueError("bolt_faces must be 'inboard' or 'both'")
-        if self.flange:
-            zf0 = self.flange_z - 0.5 * self.flange_thickness
-            zf1 = self.flange_z + 0.5 * self.flange_thickness
-            if not (self.z_min <= zf0 < zf1 <= self.z_max):
-                raise ValueError("flange must lie within [z_min, z_max]")
-            if not (self.outer_radius <= self.flange_disc_radius
-                    < self.bolt_radius - self.washer_radius
-                    and self.bolt_radius + self.washer_radius <= self.lug_radius):
-                raise ValueError("need outer_radius <= flange_disc_radius < "
-                                 "bolt patch <= lug_radius")
-            if self.washer_radius / self.bolt_radius >= self.lug_half_angle:
-                raise ValueError("washer patch wider than the lug")
-        elif self.foundation_stiffness <= 0.0:
-            raise ValueError("a ring without flange needs foundation_stiffness > 0")
-
-    @property
-    def length(self) -> float:
-        """Axial length of the ring [m]."""
-        return self.z_max - self.z_min
-
-
-def plain_ring(bore_radius: float = 39.42e-3, outer_radius: float = 42.0e-3,
-               length: float = 4.0e-3, foundation_stiffness: float = 1.0e9,
-               **kwargs) -> RingGeometry:
-    """Axisymmetric ring without flange on a uniform radial elastic foundation.
-
-    Parameters
-    ----------
-    bore_radius, outer_radius, length
-        Ring cross-section [m]; the ring spans z in [-length/2, length/2].
-    foundation_stiffness
-        Radial foundation modulus on the outer cylinder [N/m^3].
-    **kwargs
-        Further :class:`RingGeometry` fields (E, nu, ...).
-
-    Returns
-    -------
-    RingGeometry
-    """
-    return RingGeometry(bore_radius=bore_radius, outer_radius=outer_radius,
-                        z_min=-0.5 * length, z_max=0.5 * length, flange=False,
-                        foundation_stiffness=foundation_stiffness, **kwargs)
-
-
-@dataclass(frozen=True)
-class Raceway:
-    """One outer raceway (row) and the contact patch its unit loads act on.
-
-    The unit load is the force of a ball on the outer ring, 1 N along the
-    nominal contact normal ``(cos a, -sin a)`` in (r, z), with ``a`` the signed
-    contact angle: positive for the outboard row at z > 0 (normal outward and
-    toward the bearing centre, O arrangement), negative for the inboard row.
-    """
-
-    #: Row name.
-    name: str
-    #: Axial position of the outer groove centre Z_o0 [m] (Table 1, signed).
-    z_groove: float
-    #: Radius of the outer groove-centre locus R_o0 [m] (Table 1).
-    groove_radius: float = 32.69e-3
-    #: Outer groove curvature radius r_o [m] (Table 1).
-    groove_curvature: float = 6.73e-3
-    #: Signed nominal contact angle [rad] (36 deg, Table 1; sign as above).
-    contact_angle: float = 36.0 * _DEG
-    #: Circumferential semi-axis of the Hertz ellipse [m].
-    a: float = 2.0e-3
-    #: Transverse semi-axis of the Hertz ellipse [m].
-    b: float = 0.35e-3
-
-    @property
-    def normal(self) -> np.ndarray:
-        """Unit load direction (n_r, n_z) [-]."""
-        return np.array([np.cos(self.contact_angle), -np.sin(self.contact_angle)])
-
-    @property
-    def contact_point(self) -> np.ndarray:
-        """Raceway contact point (r, z) [m] on the groove circle."""
-        return (np.array([self.groove_radius, self.z_groove])
-                + self.groove_curvature * self.normal)
-
-    def bore_point(self, bore_radius: float) -> np.ndarray:
-        """Where the line of action meets the bore cylinder, (r, z) [m]."""
-        c = self.contact_point
-        n = self.normal
-        s = (bore_radius - c[0]) / n[0]
-        return c + s * n
-
-
-def hertz_patch(load: float = 1000.0, ball_diameter: float = 12.70e-3,
-                groove_curvature: float = 6.73e-3, pitch_diameter: float = 65.99e-3,
-                contact_angle: float = 36.0 * _DEG, youngs_modulus: float = 206.0e9,
-                poisson_ratio: float = 0.3) -> tuple[float, float]:
-    """Semi-axes of the ball / outer-raceway Hertz contact ellipse.
-
-    Exact elliptic-integral route (notes "Hertz point contact"): curvature sum
-    and difference of the outer contact, ellipticity from
-    F = [(k^2+1)E(m) - 2K(m)] / [(k^2-1)E(m)], m = 1 - 1/k^2, then
-    a = (6 k^2 E(m) Q R' / (pi E*))^(1/3), b = a / k.
-
-    Parameters
-    ----------
-    load
-        Ball load Q [N].
-    ball_diameter, groove_curvature, pitch_diameter
-        D, r_o, d_m [m].
-    contact_angle
-        Contact angle [rad].
-    youngs_modulus, poisson_ratio
-        Steel for ball and ring [Pa], [-].
-
-    Returns
-    -------
-    a, b : float
-        Semi-axes along the rolling (circumferential) and transverse
-        directions [m].  HBU3 outer contact at 1 kN: a = 1.28 mm, b = 0.217 mm
-        (a = 2.0 mm would need about 3.8 kN, since a ~ Q^(1/3)).
-    """
-    from scipy.optimize import brentq
-
-    D = ball_diameter
-    f = groove_curvature / D
-    g = D * np.cos(contact_angle) / pitch_diameter
-    rho_sum = (4.0 - 1.0 / f - 2.0 * g / (1.0 + g)) / D
-    F = (1.0 / f - 2.0 * g / (1.0 + g)) / (4.0 - 1.0 / f - 2.0 * g / (1.0 + g))
-
-    def res(k):
-        m = 1.0 - 1.0 / k**2
-        return ((k**2 + 1) * ellipe(m) - 2 * ellipk(m)) / ((k**2 - 1) * ellipe(m)) - F
-
-    k = brentq(res, 1.0001, 100.0)
-    m = 1.0 - 1.0 / k**2
-    e_star = youngs_modulus / (2.0 * (1.0 - poisson_ratio**2))
-    # effective radius R' = 1 / rho_sum ; a^3 = 3 k^2 E(m) Q / (2 pi E* rho_sum) * 2
-    a = (6.0 * k**2 * ellipe(m) * load / (np.pi * 2.0 * e_star * rho_sum)) ** (1.0 / 3.0)
-    return float(a), float(a / k)
-
-
-def hbu3_raceways(patch_load: float = 1000.0) -> tuple[Raceway, Raceway]:
-    """The two HBU3 outer raceways of Table 1 (outboard +z, inboard -z).
-
-    Parameters
-    ----------
-    patch_load
-        Ball load [N] whose Hertz ellipse the unit loads are spread over.
-
-    Returns
-    -------
-    (Raceway, Raceway)
-        Outboard row (z = +8.81 mm, angle +36 deg), inboard row (z = -8.81 mm,
-        angle -36 deg).
-    """
-    a, b = hertz_patch(patch_load)
-    return (Raceway("outboard", +8.81e-3, contact_angle=+36.0 * _DEG, a=a, b=b),
-            Raceway("inboard", -8.81e-3, contact_angle=-36.0 * _DEG, a=a, b=b))
-
-
-def default_gauges(raceways=None) -> np.ndarray:
-    """Paper layout: 4 azimuths (0, 90, 180, 270 deg) x one ring per row.
-
-    Parameters
-    ----------
-    raceways
-        Rows; gauges sit on the outer surface axially over each groove centre.
-        Default :func:`hbu3_raceways`.
-
-    Returns
-    -------
-    ndarray, shape (8, 2)
-        (azimuth [rad], z [m]); row-major: row 0 at the four azimuths, then row 1.
-    """
-    if raceways is None:
-        raceways = hbu3_raceways()
-    psi = np.arange(4) * 90.0 * _DEG
-    return np.array([(p, rw.z_groove) for rw in raceways for p in psi])
 
 
 @dataclass(frozen=True)
