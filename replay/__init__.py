@@ -65,12 +65,15 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     # writing files: temporary name, fsync, rename; the one JSON encoder
     **_same(".formats._atomic", "AtomicFile", "atomic_write", "json_default"),
     # configuration
-    **_same(".formats._config", "read_toml", "load_bearing"),
+    **_same(".formats._config", "read_toml", "load_bearing", "load_instrumented_bearing", "as_instrumented"),
+    # import of rig and vehicle data (CSV, MDF4)
+    **_same(".formats._import", "import_log", "read_channel_map", "LogImportError", "ImportReport"),
     # FE results, ring models, the built-in FE studies
     **_same(".formats._ringfile", "FEResults", "RingFileError", "save_fe_results", "load_fe_results", "save_ring_model",
             "load_ring_model", "default_ring_path", "default_ring_model"),
     **_same(".simulator._truth", "ring_study", "reference_study", "estimator_strain_model", "default_truth_models",
-            "default_layout_from", "ring_study_settings", "reference_study_settings", "run_study"),
+            "default_layout_from", "ring_study_settings", "reference_study_settings", "run_study", "ring_model",
+            "study_key", "external_results"),
     # simulator
     **_same(".simulator._simulate", "simulate", "SCENARIOS", "Scenario", "scenario", "SimSettings", "SimResult",
             "DeviationSpec", "Deviations", "DeviatedBearing", "SensorSpec", "Sensor", "SlipSpec", "FaultSpec",

@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 
 from ..views._bench import bench, bench_mhe, hour_replay
+from ._bearing_arg import add_bearing_argument, instrumented
 
 
 
@@ -32,6 +33,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--mhe-samples", type=int, default=1000, help="samples timed for the MHE with the default "
                    "solver (default 1000; the converging solvers get a fifth of them); 0 skips the MHE")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_bearing_argument(p)
     p.set_defaults(handler=run)
     return p
 
@@ -45,14 +47,18 @@ def _default_log() -> Path:
 
 
 def run(args) -> int:
+    if args.bearing is not None and not args.log:
+        raise ValueError("--bearing: give --log, a strain log of that bearing (the shipped sample log is the "
+                         "built-in HBU3's)")
     log_path = Path(args.log) if args.log else _default_log()
     if not log_path.exists():
         raise FileNotFoundError(f"{log_path}: no such file")
-    res = bench(log_path, args.shapes, args.samples, args.filterpy_samples, args.theta)
+    ib = None if args.bearing is None else instrumented(args)
+    res = bench(log_path, args.shapes, args.samples, args.filterpy_samples, args.theta, bearing=ib)
     if args.mhe_samples > 0:
-        res.update(bench_mhe(log_path, args.shapes, args.mhe_samples))
+        res.update(bench_mhe(log_path, args.shapes, args.mhe_samples, bearing=ib))
     if args.hour:
-        res["hour"] = hour_replay(log_path, 1.0)
+        res["hour"] = hour_replay(log_path, 1.0, args.bearing)
         res["peak_rss_mb_1h"] = res["hour"]["peak_rss_mb"]
     if args.json:
         print(json.dumps(res, indent=2))

@@ -8,6 +8,8 @@ import json
 import math
 from pathlib import Path
 
+from ._bearing_arg import add_bearing_argument, with_bearing
+
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -25,6 +27,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--skip", type=float, default=None, metavar="S",
                    help="ignore the first S seconds of each log (default: the filter's burn-in)")
     p.add_argument("--no-interference", action="store_true", help="keep the nominal preload (do not fit it)")
+    add_bearing_argument(p)
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     p.set_defaults(handler=run)
     return p
@@ -44,7 +47,7 @@ def run(args) -> int:
         raise FileNotFoundError(f"--out {out}: directory {out.parent} does not exist")
     if args.skip is not None and not (math.isfinite(args.skip) and args.skip >= 0):
         raise ValueError(f"--skip must be >= 0 s, got {args.skip}")
-    cfg = load_replay_config(args.config)
+    cfg = with_bearing(load_replay_config(args.config), args)
     prior = CalibrationPrior(interference_range=0.0) if args.no_interference else CalibrationPrior()
     with _progress.bar(len(args.files) + 1, "calibrate", unit="step") as b:
         def prog(done, total):

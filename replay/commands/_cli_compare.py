@@ -12,6 +12,8 @@ import argparse
 import json
 from pathlib import Path
 
+from ._bearing_arg import add_bearing_argument, instrumented
+
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
@@ -32,6 +34,9 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--rrd", action="store_true", help="also write one Rerun recording per log, OUT/STEM.rrd")
     p.add_argument("--no-plots", action="store_true", help="write no PNG plots")
     p.add_argument("--jobs", type=int, default=1, help="replay this many logs in parallel processes (default 1)")
+    add_bearing_argument(p)
+    p.add_argument("--calibration", metavar="CAL.toml",
+                   help="gauge calibration of this bearing (flexbearing calibrate --out) applied to every run")
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     p.set_defaults(handler=run)
     return p
@@ -52,8 +57,10 @@ def run(args) -> int:
     rrd = None
     if args.rrd:
         rrd = [out / f"{s}.rrd" for s in _unique_stems([Path(f) for f in args.files])]
+    ib = None if args.bearing is None else instrumented(args)
     res = compare(args.files, estimators=est, shapes=args.shapes, config=args.config, duration=args.duration,
-                  out_dir=out, plots=not args.no_plots, rrd=rrd, jobs=args.jobs)
+                  out_dir=out, plots=not args.no_plots, rrd=rrd, jobs=args.jobs, bearing=ib,
+                  calibration=args.calibration)
     if args.json:
         print(json.dumps(res.to_json(), indent=2, default=json_default))
         return 0

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._bearing_arg import add_bearing_argument, with_bearing
+
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser("consistency", help="Monte-Carlo consistency study of the UKF (NEES/NIS)",
@@ -32,6 +34,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--config", help="TOML config (as for replay)")
     p.add_argument("--keep", help="keep the simulated logs in this folder")
     p.add_argument("--json", action="store_true")
+    add_bearing_argument(p)
     p.set_defaults(handler=run)
     return p
 
@@ -47,7 +50,7 @@ def study(scenario, runs, duration, truth_model="reduced", config=None, keep=Non
 
     cfg = config or load_replay_config(None)
     ukf = build_ukf(cfg)
-    bundle = default_truth_models()
+    bundle = default_truth_models(ib=cfg.instrumented)
     nees_runs, nis, dof, cover, white = [], [], [], [], []
     per_run = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -98,7 +101,7 @@ def run(args) -> int:
     from .. import _progress
     from ..pipeline._replay import load_replay_config
 
-    cfg = load_replay_config(args.config, args.shapes)
+    cfg = with_bearing(load_replay_config(args.config, args.shapes), args)
     if args.config is None and args.truth_model == "reduced":
         # the twin has no model error and no gauge-position errors: test the filter's own statistics
         # (with the position consider states the filter is conservative there: ANEES 3.3 measured)

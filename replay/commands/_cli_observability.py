@@ -13,6 +13,7 @@ import json
 from flexbearing.model import LOAD_NAMES, EquilibriumError
 
 from ..views._observability import RIG_CASE_1, observability_report, read_layout, sign_report
+from ._bearing_arg import add_bearing_argument, instrumented
 from ._cli_solve import loads_vector
 
 
@@ -70,14 +71,15 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--speed {args.speed:g}: must be > 0 rpm")
     if not args.noise > 0:
         raise ValueError(f"--noise {args.noise:g}: must be > 0 µε")
-    fe = ring_study()
-    idx = read_layout(args.layout, fe) if args.layout else list(range(fe.gauges.shape[0]))
+    ib = instrumented(args)
+    fe = ring_study(ib=ib)
+    idx = read_layout(args.layout, fe, ib) if args.layout else list(range(fe.gauges.shape[0]))
     try:
         rep = observability_report(fe, idx, loads, shapes=args.shapes, speed_rpm=args.speed,
-                                   noise=args.noise * 1e-6)
+                                   noise=args.noise * 1e-6, ib=ib)
         if args.signs:
             rep["sign_separation"] = sign_report(fe, idx, loads, shapes=args.shapes, speed_rpm=args.speed,
-                                                 noise=args.noise * 1e-6)
+                                                 noise=args.noise * 1e-6, ib=ib)
     except EquilibriumError as e:
         raise ValueError(str(e)) from None
     if args.json:
@@ -112,4 +114,5 @@ def add_subcommand(sub) -> None:
                    help="also the sign test: how much the strains of F_j = +a and -a differ, before and after "
                    "adjusting the other loads and the gauge offsets (near-mirror solutions; a few seconds)")
     p.add_argument("--json", action="store_true", help="print one JSON object (docs/observability.md)")
+    add_bearing_argument(p)
     p.set_defaults(handler=run)

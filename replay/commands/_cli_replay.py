@@ -20,6 +20,7 @@ from pathlib import Path
 
 from ..pipeline._accuracy import LOAD_NAMES
 from ..formats._atomic import json_default
+from ._bearing_arg import add_bearing_argument, with_bearing
 
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
@@ -41,6 +42,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--csv", help="estimates as CSV (t_s,Fx,...,sigma_Fx,...,nis,...; written atomically)")
     p.add_argument("--duration", type=float, default=None, help="replay only the first DURATION s")
     p.add_argument("--recover", action="store_true", help="skip damaged chunks of the log (logged)")
+    add_bearing_argument(p)
     p.add_argument("--allow-other-bearing", action="store_true",
                    help="estimate a log recorded for another bearing (name or content hash) than the one in use: "
                    "a warning instead of the error")
@@ -84,7 +86,9 @@ def run(args) -> int:
     from .. import _progress
     from ..formats._estimates import CsvEstimateWriter, EstimateWriter
     from ..formats._log import open_log
-    from ..pipeline._pipeline import replay
+    from ..pipeline._pipeline import check_log, replay
+    from flexbearing.model import bearing_hash
+
     from ..pipeline._replay import build_ukf, file_sha256, load_replay_config
 
     path = Path(args.file)
@@ -101,6 +105,8 @@ def run(args) -> int:
 
         cfg = replace(cfg, recover=cfg.recover or args.recover,
                       allow_other_bearing=cfg.allow_other_bearing or args.allow_other_bearing)
+    cfg = with_bearing(cfg, args)
+    check_log(path, cfg)  # a log of another bearing is refused before that bearing's models are derived
     ukf = build_ukf(cfg)
     with open_log(path, recover=cfg.recover) as lg:
         t0_ns = lg.info().time_origin_ns or 0
@@ -119,9 +125,11 @@ def run(args) -> int:
                                 "duration_limit_s": args.duration if args.duration is not None else math.nan},
                      "estimator_settings": {lab: json.dumps(_estimator_settings(cfg, lab)) for lab in labels}}
             rec = stack.enter_context(RecordingWriter(args.rrd, ukf.measurement, log_path=path, fps=args.rrd_fps,
+                                                      surface_radius=cfg.instrumented.ring.outer_radius,
                                                       properties=props))
         for label in labels:
             meta = {"source_log": str(path), "source_sha256": sha, "shapes": cfg.ukf.shapes,
+                    "bearing": cfg.instrumented.name, "bearing_hash": bearing_hash(cfg.instrumented.bearing),
                     "config": json.dumps(_estimator_settings(cfg, label))}
             writers = []
             out, csv_path = _per_run(args.out, label, both), _per_run(args.csv, label, both)

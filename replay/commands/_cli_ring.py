@@ -7,27 +7,38 @@ from pathlib import Path
 
 import numpy as np
 
-from flexbearing.model import ball_set, bearing_to_dict, hbu3
+from flexbearing.model import ball_set, instrumented_to_dict
 
 from .. import _progress
-from ..formats._ringfile import default_ring_model, load_fe_results, save_fe_results, save_ring_model
-
-#: Settings of the shipped ring model (replay/data/hbu3_ring.*): see docs/fe-study.md.
-DEFAULT_M, DEFAULT_K = 10, 24
+from ..formats._ringfile import RING_K as DEFAULT_K
+from ..formats._ringfile import RING_M as DEFAULT_M
+from ..formats._ringfile import load_fe_results, save_fe_results, save_ring_model
+from ._bearing_arg import add_bearing_argument, instrumented
 
 
 def _fe(args) -> int:
     from ..simulator import _truth
 
-    with _progress.bar(5, "FE study") as b:
+    ib = instrumented(args)
+    with _progress.bar(5, f"FE study of {ib.name}") as b:
         cb = _progress.stage_callback(b)
         if args.reference:
-            res, _ = _truth.reference_study(progress=cb)
+            res, _ = _truth.reference_study(progress=cb, ib=ib)
             for s in _truth.BOLT_SCALES:
-                _truth.reference_study(s, progress=cb, fine=False)
-            _truth.reference_study(1.0, progress=cb, fine=False)
+                _truth.reference_study(s, progress=cb, fine=False, ib=ib)
+            _truth.reference_study(1.0, progress=cb, fine=False, ib=ib)
+            _truth.estimator_strain_model(progress=cb, ib=ib)
+            _truth.ring_model(ib, progress=cb)
         else:
-            res = _truth.ring_study(progress=cb, cache=not args.no_cache)
+            res = _truth.ring_study(progress=cb, cache=not args.no_cache, ib=ib)
+        if args.out and res.strain_dz is None:
+            # what calibration and the estimators need: the direction-resolved strain at the gauges and its
+            # axial derivative, from the strain study (gauge rows at z and z ± 1 mm), beside u_ref
+            import dataclasses
+
+            sm = _truth.estimator_strain_model(progress=cb, ib=ib)
+            res = dataclasses.replace(res, strain_azimuth=sm.azimuth, strain=sm.G, gauges=ib.gauge_points(),
+                                      strain_rz=sm.G_rz, strain_dz=sm.G_rz_dz)
     if args.out:
         save_fe_results(args.out, res)
     summary = {"out": args.out, "n_dofs": res.meta.get("n_dofs"), "timings": res.meta.get("timings"),
@@ -46,6 +57,14 @@ def _fe(args) -> int:
 
 def _fit(args) -> int:
     fe = load_fe_results(args.fe)
+    ib = instrumented(args)
+    if fe.rows != tuple(r.name for r in ib.bearing.rows):
+        raise ValueError(f"{args.fe}: rows {list(fe.rows)} are not the rows {[r.name for r in ib.bearing.rows]} "
+                         f"of bearing {ib.name!r} (--bearing)")
+    recorded = fe.meta.get("bearing")
+    if recorded and recorded != ib.name and not args.allow_other_bearing:
+        raise ValueError(f"{args.fe}: FE results of bearing {recorded!r}, but the bearing in use is {ib.name!r}; "
+                         f"pass --bearing FILE of that bearing, or allow this explicitly (--allow-other-bearing)")
     if args.variant == "raceway":
         from flexbearing.model import fit_raceway_model
 
@@ -56,9 +75,9 @@ def _fit(args) -> int:
         u_n = np.einsum("rjdske,rd->rjske", fe.u_race, normals)
         ring = fit_raceway_model(fe.race_azimuth, u_n, normals, args.shapes, args.order, fe.rows,
                                  meta={"fe": fe.meta, "fe_sha256": fe.sha256(),
-                                       "bearing": bearing_to_dict(hbu3())}, m0=not args.no_m0)
+                                       "bearing": instrumented_to_dict(ib)}, m0=not args.no_m0)
     else:
-        ring = fe.fit(args.shapes, args.order, bearing_to_dict(hbu3()), m0=not args.no_m0)
+        ring = fe.fit(args.shapes, args.order, instrumented_to_dict(ib), m0=not args.no_m0)
     npz, js = save_ring_model(args.out, ring)
     rep = ring.meta.get("fit_report")
     if args.json:
@@ -79,10 +98,11 @@ def _validate(args) -> int:
     from ..simulator import _truth
     from ..pipeline import _validate
 
-    balls = ball_set(hbu3())
-    ring = default_ring_model()
+    ib = instrumented(args)
+    balls = ball_set(ib.bearing)
+    ring = _truth.ring_model(ib)
     with _progress.bar(len(_validate.CASES) + 1, "validate") as b:
-        race = _truth.reference_study(progress=_progress.stage_callback(b))[0].race_compliance()
+        race = _truth.reference_study(progress=_progress.stage_callback(b), ib=ib)[0].race_compliance()
         results = _validate.run_validation(
             balls, ring, race, progress=lambda i, n, name: (b.update(1), b.set_description(name)))
     doc = _validate.to_json(results)
@@ -109,14 +129,16 @@ def _validate(args) -> int:
 
 def add_subcommand(sub) -> None:
     p = sub.add_parser("fe", help="run the FE study of the outer ring (cached)",
-                       description="Run the finite-element study of the built-in HBU3 outer ring "
-                       "(docs/fe-study.md) and write its results file (docs/fe-results-format.md).")
+                       description="Run the finite-element study of the bearing's outer ring (--bearing; "
+                       "default the built-in HBU3; docs/fe-study.md) and write its results file "
+                       "(docs/fe-results-format.md).")
     p.add_argument("--out", metavar="FE.npz", help="write the FE results file here")
     p.add_argument("--reference", action="store_true",
                    help="also compute the reference (fine, direction-resolved) studies the validation "
                    "and the simulator use, into the cache")
     p.add_argument("--no-cache", action="store_true", help="recompute even if cached")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_bearing_argument(p)
     p.set_defaults(handler=_fe)
 
     p = sub.add_parser("fit", help="fit a ring model from FE results (ours or external)",
@@ -131,6 +153,9 @@ def add_subcommand(sub) -> None:
                    help="profile: the paper's shared radial reference profile (default); raceway: "
                    "direction-resolved radial and axial channels per row (needs u_race)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
+    add_bearing_argument(p)
+    p.add_argument("--allow-other-bearing", action="store_true",
+                   help="fit FE results recorded for another bearing than --bearing (stamped with --bearing)")
     p.set_defaults(handler=_fit)
 
     p = sub.add_parser("validate", help="Tables 3 and 4: rigid and flexible models against the reference",
@@ -139,5 +164,6 @@ def add_subcommand(sub) -> None:
                        "of the paper's Tables 3 and 4; plots like Figs. 6 and 7.")
     p.add_argument("--json", action="store_true", help="print one JSON object (cases with name, loads, rmse)")
     p.add_argument("--plots", metavar="DIR", help="write Fig. 6/7-style PNG plots here")
+    add_bearing_argument(p)
     p.set_defaults(handler=_validate)
 

@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from ._bearing_arg import add_bearing_argument, instrumented
+
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
     """Register ``simulate`` on the top-level sub-parsers."""
@@ -23,6 +25,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
                    help="reference: full-compliance truth with deviations and sensor errors (default); "
                    "reduced: the estimator's own model, nominal kinematics, white noise only")
     p.add_argument("--nominal", action="store_true", help="no deviations of the bearing from its description")
+    add_bearing_argument(p)
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.set_defaults(handler=run)
     return p
@@ -42,15 +45,14 @@ def run(args) -> int:
         raise ValueError("--out FILE.mcap is required")
     if args.scenario not in SCENARIOS:
         raise ValueError(f"--scenario: unknown {args.scenario!r}; use one of {', '.join(SCENARIOS)}")
-    try:
-        from ..simulator._truth import default_truth_models
-    except ImportError as e:  # the lead's FE factory is not there yet
-        raise ValueError(f"no truth models available (flexbearing.replay.simulator._truth: {e})") from None
+    from ..simulator._truth import default_truth_models
+
+    ib = instrumented(args)
     settings = SimSettings()
     if args.nominal:
         settings = settings.replace(deviations=DeviationSpec.none())
     try:
-        res = simulate(default_truth_models(), args.scenario, args.duration, args.seed, args.out,
+        res = simulate(default_truth_models(ib=ib), args.scenario, args.duration, args.seed, args.out,
                        truth_model=args.truth_model, settings=settings)
     except CapacityError as e:
         print(f"flexbearing simulate: {e}", file=sys.stderr)

@@ -147,6 +147,26 @@ def format_report(rep: dict) -> str:
     return "\n".join(out)
 
 
+def check_ring_bearing(ring, bearing, path, allow_other: bool = False) -> None:
+    """Refuse a ring model whose recorded bearing (name, content hash of its ``bearing`` record) is not
+    ``bearing``, naming both; with ``allow_other`` a logged warning. A ring recording no bearing passes."""
+    import logging
+
+    from flexbearing.model import ConfigError, bearing_from_dict, bearing_hash, check_recorded_bearing
+
+    rec = ring.meta.get("bearing") or {}
+    if not rec:
+        return
+    try:
+        h = bearing_hash(bearing_from_dict(rec, f"{path}: bearing"))
+    except ConfigError:
+        h = ""
+    msg = check_recorded_bearing(rec.get("name", ""), h, bearing, f"{path}: ring model fitted",
+                                 "pass the ring model of this bearing (flexbearing fit --bearing FILE)", allow_other)
+    if msg:
+        logging.getLogger("flexbearing.replay").warning(msg)
+
+
 def run(args: argparse.Namespace) -> int:
     bearing = load_bearing(args.bearing)
     loads = loads_vector(args.load or [])
@@ -154,11 +174,16 @@ def run(args: argparse.Namespace) -> int:
     if args.shapes:
         if args.shapes < 0:
             raise ValueError(f"--shapes {args.shapes}: must be >= 0")
-        if args.bearing and not args.ring:
-            raise ValueError("--shapes with --bearing needs --ring RING (a ring model fitted for that bearing)")
-        from ..formats._ringfile import default_ring_model, load_ring_model
+        from ..formats._ringfile import load_ring_model
 
-        ring = load_ring_model(args.ring) if args.ring else default_ring_model()
+        if args.ring:
+            ring = load_ring_model(args.ring)
+            check_ring_bearing(ring, bearing, args.ring, args.allow_other_bearing)
+        else:  # the bearing's own ring model: derived from its description on first use (FE study, cached)
+            from ..formats._config import load_instrumented_bearing
+            from ..simulator._truth import ring_model
+
+            ring = ring_model(load_instrumented_bearing(args.bearing))
         if args.shapes > ring.M:
             raise ValueError(f"--shapes {args.shapes}: the ring model has M = {ring.M} at most")
         if len(ring.rows) != len(bearing.rows):
@@ -190,6 +215,9 @@ def add_subcommand(sub) -> None:
     p.add_argument("--shapes", type=int, default=0, metavar="M",
                    help="flexible outer race with M deformation shape orders (eqs. 13-19; the shipped "
                    "HBU3 ring model or --ring); 0 = rigid (default)")
-    p.add_argument("--ring", metavar="RING", help="ring model file (NAME.npz + NAME.json, from flexbearing fit)")
+    p.add_argument("--ring", metavar="RING", help="ring model file (NAME.npz + NAME.json, from flexbearing fit); "
+                   "default: the bearing's own, derived from its description (FE study on first use, cached)")
+    p.add_argument("--allow-other-bearing", action="store_true",
+                   help="use a --ring fitted for another bearing (a warning instead of an error)")
     p.add_argument("--json", action="store_true", help="print one JSON object in SI units (docs/cli.md)")
     p.set_defaults(handler=run)

@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 
+from ._bearing_arg import add_bearing_argument, instrumented
 
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:
@@ -20,7 +21,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     log = subparsers.add_parser(
         "log", help="inspect and export strain logs (MCAP)",
         description="Inspect and export flexbearing strain logs (MCAP, see docs/log-format.md).")
-    sub = log.add_subparsers(dest="log_command", metavar="{info,export,strip-truth}")
+    sub = log.add_subparsers(dest="log_command", metavar="{info,export,strip-truth,import}")
     sub.required = True
 
     info = sub.add_parser(
@@ -57,7 +58,37 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     strip.add_argument("file", metavar="FILE", help="strain log (.mcap)")
     strip.add_argument("out", metavar="OUT", help="output log (.mcap)")
     strip.set_defaults(handler=cmd_log_strip)
+
+    imp = sub.add_parser(
+        "import", help="convert a CSV or ASAM MDF4 file of rig or vehicle data into a strain log",
+        description="Convert a CSV file (header 'name [unit]') or an ASAM MDF4 file (.mf4, read with asammdf) "
+                    "with the strain gauges, the shaft speed (and angle) and optionally the five known loads into "
+                    "the strain-log format (docs/log-format.md), for the gauges of --bearing. Channel names map "
+                    "through --map (TOML; default: the quantity and gauge names); every channel's unit is "
+                    "checked and converted to SI. Written atomically.")
+    imp.add_argument("file", metavar="FILE", help="input: .csv or .mf4")
+    imp.add_argument("--out", required=True, metavar="OUT.mcap", help="strain log to write")
+    imp.add_argument("--map", metavar="MAP.toml", help="channel map ([channels], [channels.strain], [units])")
+    add_bearing_argument(imp)
+    imp.add_argument("--json", action="store_true", help="print a JSON summary")
+    imp.set_defaults(handler=cmd_log_import)
     return log
+
+
+def cmd_log_import(args) -> int:
+    from ..formats._import import import_log, read_channel_map
+
+    cmap = read_channel_map(args.map) if args.map else None
+    rep = import_log(args.file, args.out, instrumented(args), cmap)
+    if args.json:
+        print(json.dumps(rep.to_dict(), indent=2))
+        return 0
+    for w in rep.warnings:
+        print(f"flexbearing log import: warning: {w}", file=sys.stderr)
+    print(f"wrote {rep.out}: {rep.n_samples} samples of {rep.n_gauges} gauges at {rep.sample_rate_hz:.6g} Hz "
+          f"({rep.duration_s:.3f} s) from {rep.format.upper()} {rep.source}"
+          + ("; known loads in /truth/loads" if rep.has_loads else ""))
+    return 0
 
 
 def cmd_log_strip(args) -> int:

@@ -18,7 +18,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-__all__ = ["AtomicFile", "AtomicWriter", "CommitOnExit", "atomic_write", "json_default"]
+__all__ = ["AtomicFile", "AtomicWriter", "CommitOnExit", "atomic_write", "file_sha256", "json_default"]
 
 
 class CommitOnExit:
@@ -203,3 +203,14 @@ def json_default(v, *, fallback: Callable | None = None):
     if fallback is not None:
         return fallback(v)
     raise TypeError(f"Object of type {type(v).__name__} is not JSON serializable")
+
+
+def file_sha256(path) -> str:
+    """SHA-256 of a file's bytes (hex), read in 1 MiB pieces."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

@@ -132,6 +132,12 @@ class TimestampError(LogError):
 # --------------------------------------------------------------------------------------------
 # Metadata
 # --------------------------------------------------------------------------------------------
+#: Tolerances of :meth:`LogMetadata.check_layout`: a recorded gauge place this far from the bearing's
+#: description [rad], [m] is another layout (mounting deviations are ~0.5 mm; a log states the nominal place).
+LAYOUT_AZIMUTH_TOL = 0.5 * math.pi / 180.0
+LAYOUT_AXIAL_TOL = 0.5e-3
+
+
 @dataclass(frozen=True)
 class Gauge:
     """One strain gauge on the outer ring."""
@@ -270,6 +276,28 @@ class LogMetadata:
                     f"{bearing_hash(bearing)}), the bearing in use")
         return check_recorded_bearing(self.bearing, self.bearing_hash, bearing, f"{path}: recorded",
                                       "estimate it with its own bearing", allow_other)
+
+    def check_layout(self, layout, path, azimuth_tol: float = LAYOUT_AZIMUTH_TOL,
+                     axial_tol: float = LAYOUT_AXIAL_TOL) -> None:
+        """Whether the log's gauges are ``layout``'s (a :class:`flexbearing.model.GaugeLayout`, the bearing in
+        use): the same number, and each recorded position within ``azimuth_tol`` [rad] and ``axial_tol`` [m]
+        of the model's gauge in the same column; a :class:`ValueError` naming the first gauge that is not.
+        Positions the log does not record (NaN) are not compared."""
+        import numpy as np
+
+        if len(self.gauges) != layout.n:
+            raise ValueError(f"{path}: the log has {len(self.gauges)} gauges, the bearing in use {layout.n} "
+                             f"({', '.join(layout.names)}); estimate it with its own bearing (--bearing)")
+        for k, g in enumerate(self.gauges):
+            d_az = abs((g.azimuth_rad - layout.azimuth[k] + np.pi) % (2 * np.pi) - np.pi)
+            d_z = abs(g.axial_m - layout.z[k])
+            if d_az > azimuth_tol or d_z > axial_tol:  # NaN compares False: not recorded
+                name = layout.names[k] if layout.names else str(k)
+                raise ValueError(
+                    f"{path}: gauge {k} ({g.name or 'unnamed'}) is at {np.degrees(g.azimuth_rad):.3f} deg, "
+                    f"z {1e3 * g.axial_m:.3f} mm, but the bearing in use has gauge {k} ({name}) at "
+                    f"{np.degrees(layout.azimuth[k]):.3f} deg, z {1e3 * layout.z[k]:.3f} mm: the layout "
+                    f"disagrees with the log's gauges; describe the gauges in the bearing's [gauges] table")
 
 
 

@@ -26,6 +26,9 @@ from ._atomic import AtomicFile
 FE_FORMAT = "flexbearing-fe-results"
 RING_FORMAT = "flexbearing-ring-model"
 VERSION = 1
+#: Shape orders M and Fourier order K of the ring models fitted from the built-in FE study (the shipped
+#: replay/data/hbu3_ring.*, and every other bearing's; docs/fe-study.md), uniform shape on.
+RING_M, RING_K = 10, 24
 
 
 class RingFileError(ValueError):
@@ -56,6 +59,14 @@ class FEResults:
     strain: np.ndarray | None = None
     #: (n_gauges, 2) gauge azimuth [rad] and axial position [m], or None.
     gauges: np.ndarray | None = None
+    #: (n_rows, N_S, 2, n_gauges) gauge hoop strain per unit radial (index 0) and unit axial (1) load on each
+    #: row [1/N], or None: what the estimators' strain model needs (balls load the ring along their actual
+    #: contact angles). Needs ``strain``.
+    strain_rz: np.ndarray | None = None
+    #: (n_rows, N_S, 2, n_gauges) derivative of ``strain_rz`` with respect to the gauges' axial position
+    #: [1/(N m)], or None: what the calibration of the gauge places and the gauge-position states need.
+    #: Needs ``strain_rz``.
+    strain_dz: np.ndarray | None = None
     #: Provenance and settings; JSON-serialisable.
     meta: dict[str, Any] = field(default_factory=dict)
 
@@ -80,7 +91,7 @@ class FEResults:
     def arrays(self) -> dict[str, np.ndarray]:
         out = {"rows": np.array(self.rows), "load_azimuth": self.load_azimuth,
                "profile_azimuth": self.profile_azimuth, "u_ref": self.u_ref, "load_angle": self.load_angle}
-        for k in ("race_azimuth", "u_race", "strain_azimuth", "strain", "gauges"):
+        for k in ("race_azimuth", "u_race", "strain_azimuth", "strain", "gauges", "strain_rz", "strain_dz"):
             v = getattr(self, k)
             if v is not None:
                 out[k] = v
@@ -184,6 +195,20 @@ def load_fe_results(path) -> FEResults:
                 raise RingFileError(
                     f"{where}: strain: expected shape ({nr}, {S.size}, {g.shape[0]}), got {st.shape}")
             opt.update(strain_azimuth=S, strain=st, gauges=g)
+            for k in ("strain_rz", "strain_dz"):
+                if k not in keys:
+                    continue
+                if k == "strain_dz" and "strain_rz" not in keys:
+                    raise RingFileError(f"{where}: strain_dz: needs strain_rz")
+                a = np.asarray(z[k], float)
+                if a.shape != (nr, S.size, 2, g.shape[0]):
+                    raise RingFileError(f"{where}: {k}: expected shape ({nr}, {S.size}, 2, {g.shape[0]}) (rows, "
+                                        f"load azimuths, radial/axial load, gauges), got {a.shape}")
+                if not np.all(np.isfinite(a)):
+                    raise RingFileError(f"{where}: {k}: contains NaN or infinite values")
+                opt[k] = a
+        elif "strain_rz" in keys or "strain_dz" in keys:
+            raise RingFileError(f"{where}: strain_rz/strain_dz need strain, strain_azimuth and gauges")
         meta = json.loads(str(z["meta_json"])) if "meta_json" in keys else {}
     return FEResults(rows, L, P, u, ang, meta=meta, **opt)
 

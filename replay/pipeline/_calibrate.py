@@ -75,16 +75,15 @@ def _gather(path: Path, config, ukf, stride: int, skip_s: float | None, progress
 
 def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = None,
               prior: CalibrationPrior = CalibrationPrior(), progress=None) -> tuple[GaugeCalibration, dict]:
-    """Calibration of the built-in bearing from the logs ``paths``; returns it and a report (``--json``).
+    """Calibration of ``config``'s bearing (default the built-in HBU3) from the logs ``paths``; returns it and
+    a report (``--json``).
 
-    ``config``: the replay config whose UKF tracks the cage (``ReplayConfig``; its calibration, if any,
-    is ignored: the fit starts from the nominal gauges). ``stride``: every stride-th sample is used.
+    ``config``: the replay config whose UKF tracks the cage (``ReplayConfig``; its ``bearing`` is the bearing
+    calibrated; its calibration, if any, is ignored: the fit starts from the nominal gauges). ``stride``: every stride-th sample is used.
     """
     import dataclasses
 
     from flexbearing.estimator import BearingUKFConfig
-    from flexbearing.model import RingGeometry, hbu3
-
     from ._replay import ReplayConfig, build_ukf
 
     if stride < 1:
@@ -99,6 +98,12 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
     if not paths:
         raise ValueError("calibrate: give at least one log")
 
+    from ._pipeline import check_log
+
+    for p in paths:
+        if not p.exists():
+            raise FileNotFoundError(f"{p}: no such file")
+        check_log(p, config)  # before the bearing's models are derived (FE studies on a first use)
     t0 = time.perf_counter()
     ukf = build_ukf(config)  # tracks the cage on every log (each replay starts it afresh)
     parts, runs = [], []
@@ -116,8 +121,9 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
                            np.concatenate([p[2]["valid"] for p in parts]), np.concatenate([p[0] for p in parts]),
                            np.concatenate([p[3] for p in parts]))
     t1 = time.perf_counter()
-    radius = RingGeometry().outer_radius
-    cal = fit_calibration(data, ukf.measurement.strain, ukf.measurement.ring, hbu3(), prior=prior,
+    ib = config.instrumented
+    radius = ib.ring.outer_radius
+    cal = fit_calibration(data, ukf.measurement.strain, ukf.measurement.ring, ib.bearing, prior=prior,
                           noise_rms=config.ukf.noise_rms, gauge_radius=radius)
     report = {"logs": runs, "n_samples": int(cal.n_samples), "stride": stride, "shapes": config.ukf.shapes,
               "gauge_radius_m": radius,
@@ -152,13 +158,14 @@ def calibrate_bearing(bearing, logs, *, config=None, stride: int = 4, skip_s: fl
     (``/truth/loads``: a rig's load cells), as ``flexbearing calibrate`` does; returns the calibration for
     :func:`flexbearing.estimate` (``flexbearing.calibrate`` in the API).
 
-    ``bearing``: a :class:`~flexbearing.model.Bearing`, a bearing TOML path or None (the built-in HBU3; the
-    only bearing with a built-in strain model so far). ``config``: a :class:`ReplayConfig`, a replay TOML path
+    ``bearing``: an :class:`~flexbearing.model.InstrumentedBearing` (:func:`flexbearing.load_bearing`), a
+    :class:`~flexbearing.model.Bearing` (ring and gauges derived from its rows), a bearing TOML path or None
+    (the built-in HBU3). ``config``: a :class:`ReplayConfig`, a replay TOML path
     or None. ``stride``: every stride-th sample is used; ``skip_s``: samples before it are left out
     (default: the replay's burn-in)."""
     from ._pipeline import resolve_inputs
 
-    config, _ = resolve_inputs(bearing, None, config, None)  # another bearing than the HBU3 is refused there
+    config, _ = resolve_inputs(bearing, None, config, None)
     if isinstance(logs, (str, Path)):
         logs = [logs]
     cal, _report = calibrate(list(logs), config, stride=stride, skip_s=skip_s, progress=progress)

@@ -32,6 +32,7 @@ from typing import Callable, Iterator
 
 import numpy as np
 
+from flexbearing.model import bearing_hash
 from flexbearing.estimator import (BearingMHE, BearingTracker, BearingUKF, GaugeCalibration, MHETracker,
                                    UKFCounters)
 
@@ -171,6 +172,7 @@ class EstimateStream:
             raise RuntimeError(f"{self.path}: an EstimateStream is iterated once; make a new one")
         self._started = True
         if self.ukf is None:
+            check_log(self.path, self.config)  # before the bearing's models are derived (FE studies)
             self.ukf = build_ukf(self.config)
         return self._ukf() if self.estimator == "ukf" else self._mhe()
 
@@ -191,9 +193,7 @@ class EstimateStream:
                 if other is not None:
                     _log.warning(other)
                     self.warnings.append(other)
-            if meta.n_gauges != ukf.n_gauges:
-                raise ValueError(f"{path}: the log has {meta.n_gauges} gauges, the measurement model "
-                                 f"{ukf.n_gauges} (gauge layout of the estimator's bearing)")
+            meta.check_layout(ukf.measurement.strain.layout, path)
             period = self.period = 1.0 / meta.sample_rate_hz
             topics = {t.name for t in lg.topics}
             has_truth = "/truth/loads" in topics
@@ -242,7 +242,8 @@ class EstimateStream:
         dur = n * period
         c = UKFCounters(*(int(v) for v in ukf.counters - c0))
         self._summary = {
-            "log": str(path), "estimator": "ukf", "shapes": int(cfg.shapes), "n_samples": int(n),
+            "log": str(path), "estimator": "ukf", "bearing": described.name,
+            "bearing_hash": bearing_hash(described), "shapes": int(cfg.shapes), "n_samples": int(n),
             "duration_s": dur,
             "burn_in_s": (self.burn_end - tracker.t_first) if self.burn_end is not None else None,
             "wall_s": wall, "realtime_factor": dur / wall if wall > 0 else None,
@@ -400,12 +401,23 @@ class Estimate:
         return pd.DataFrame(dict(zip(names, cols)))
 
 
+def check_log(path, config: ReplayConfig) -> None:
+    """Refuse, before anything is derived for it, a log that is not of ``config``'s bearing: a recorded bearing
+    name or hash that differs (unless ``config.allow_other_bearing``) or gauges that disagree with the bearing's
+    gauge layout; a :class:`ValueError` naming both. The estimators check again, and report the warnings."""
+    ib = config.instrumented
+    with open_log(path, recover=config.recover) as lg:
+        meta = lg.metadata
+        meta.check_bearing(ib.bearing, path, config.allow_other_bearing)
+        meta.check_layout(ib.gauges, path)
+
+
 def resolve_inputs(bearing, calibration, config, measurement, shapes=None):
     """(ReplayConfig, BearingUKF or None: ``build_ukf(config)``) for the API's arguments (:func:`estimate`)."""
-    from flexbearing.model import Bearing, bearing_to_dict, hbu3
+    from flexbearing.model import bearing_to_dict
 
     from ..formats._calfile import read_calibration
-    from ..formats._config import load_bearing
+    from ..formats._config import as_instrumented
 
     if config is None or isinstance(config, (str, Path)):
         # a calibration file goes through the config reader, exactly as ``replay --calibration`` does
@@ -422,29 +434,23 @@ def resolve_inputs(bearing, calibration, config, measurement, shapes=None):
     elif calibration is not None:
         raise TypeError(f"calibration must be a GaugeCalibration, a file path or None, got "
                         f"{type(calibration).__name__}")
-    if isinstance(bearing, (str, Path)):
-        bearing = load_bearing(bearing)
-    if bearing is not None and not isinstance(bearing, Bearing):
-        raise TypeError(f"bearing must be a Bearing, a bearing TOML path or None, got {type(bearing).__name__}")
     if measurement is not None:
-        from flexbearing.model import StrainMeasurement
+        from flexbearing.model import StrainMeasurement, ball_set
 
         if not isinstance(measurement, StrainMeasurement):
             raise TypeError(f"measurement must be a StrainMeasurement, got {type(measurement).__name__}")
-        if bearing is not None and bearing_to_dict(bearing) != bearing_to_dict(measurement.balls.bearing):
-            raise ValueError(f"bearing {bearing.name!r} differs from the measurement model's bearing "
-                             f"{measurement.balls.bearing.name!r}")
+        if bearing is not None:
+            b = as_instrumented(bearing).bearing
+            if bearing_to_dict(b) != bearing_to_dict(measurement.balls.bearing):
+                raise ValueError(f"bearing {b.name!r} differs from the measurement model's bearing "
+                                 f"{measurement.balls.bearing.name!r}")
         if config.calibration is not None:
             b, s = config.calibration.apply(measurement.balls.bearing, measurement.strain,
                                             config.allow_other_bearing)
-            from flexbearing.model import ball_set
-
             measurement = StrainMeasurement(ball_set(b), measurement.ring, s)
         return config, BearingUKF(measurement, config.ukf, theta=config.theta)
-    if bearing is not None and bearing_to_dict(bearing) != bearing_to_dict(hbu3()):
-        raise ValueError(f"bearing {bearing.name!r}: only the built-in HBU3 has a built-in strain model; pass "
-                         f"measurement=StrainMeasurement(ball_set(bearing), ring_model, strain_model) built from "
-                         f"your FE results (docs/user-guide.md)")
+    if bearing is not None:
+        config = dataclasses.replace(config, bearing=as_instrumented(bearing))
     return config, None
 
 
@@ -465,8 +471,10 @@ def estimate(log, bearing=None, *, calibration=None, estimator: str = "ukf", con
     log
         Path of the strain log (MCAP, docs/log-format.md).
     bearing
-        The instrumented bearing: a :class:`~flexbearing.model.Bearing`, a bearing TOML path, or None (the
-        built-in HBU3). Another bearing than the HBU3 needs its ``measurement`` model.
+        The instrumented bearing: an :class:`~flexbearing.model.InstrumentedBearing`
+        (:func:`flexbearing.load_bearing`), a :class:`~flexbearing.model.Bearing` (ring and gauges derived from
+        its rows), a bearing TOML path, or None (the built-in HBU3, or the config's ``bearing``). Its ring and
+        strain models are derived from it on first use (FE studies, cached).
     calibration
         A :class:`~flexbearing.estimator.GaugeCalibration` (:func:`flexbearing.calibrate`), a calibration
         file (``flexbearing calibrate --out``) or None (nominal gauges).
@@ -475,8 +483,8 @@ def estimate(log, bearing=None, *, calibration=None, estimator: str = "ukf", con
     config
         A :class:`ReplayConfig`, a replay TOML path (``[ukf]``, ``[mhe]``, ``[replay]``) or None (defaults).
     measurement
-        The strain observation model of another bearing (ring model and strain influence from its FE
-        results).
+        A strain observation model to use instead of the one derived from ``bearing`` (e.g. a ring model and
+        strain influence from external FE results).
     t_end
         Stop at this log time [s].
     progress

@@ -7,7 +7,6 @@ The replay itself (acquisition, filtering, scoring, outputs) is :mod:`._pipeline
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import logging
 import math
 from dataclasses import dataclass, field
@@ -16,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from flexbearing.estimator import BearingMHEConfig, BearingUKF, BearingUKFConfig, GaugeCalibration
-from flexbearing.model import StrainMeasurement, StrainModel, ball_set, hbu3
+from flexbearing.model import InstrumentedBearing, StrainMeasurement, StrainModel, ball_set, instrumented_hbu3
 
+from ..formats._atomic import file_sha256  # noqa: F401 (re-exported)
 from ..formats._calfile import calibration_from_table, read_calibration
 
 
@@ -59,6 +59,9 @@ class ReplayConfig:
     #: ``benchmarks/model_error_study.py`` (docs/estimation.md); 0 for a twin experiment, whose truth is
     #: the estimator's own model.
     model_error_loads: tuple[float, ...] = MODEL_ERROR_LOADS
+    #: The instrumented bearing to estimate (``--bearing FILE``, :func:`flexbearing.load_bearing`); None: the
+    #: built-in HBU3. Its ring model and strain model are derived from it (FE studies, cached).
+    bearing: InstrumentedBearing | None = None
 
     def __post_init__(self):
         v = tuple(float(a) for a in self.model_error_loads)
@@ -66,6 +69,11 @@ class ReplayConfig:
             raise ValueError(f"[replay] model_error_loads: expected 5 values >= 0 (Fx, Fy, Fz [N], Mx, My "
                              f"[N m]), got {list(self.model_error_loads)}")
         object.__setattr__(self, "model_error_loads", v)
+
+    @property
+    def instrumented(self) -> InstrumentedBearing:
+        """:attr:`bearing`, or the built-in HBU3 when None."""
+        return instrumented_hbu3() if self.bearing is None else self.bearing
 
     def model_error_cov(self) -> np.ndarray:
         """diag(model_error_loads²) (5, 5) [N², (N m)²]."""
@@ -134,26 +142,29 @@ def with_calibration(config: ReplayConfig, cal, source: str = "", position_sigma
     return dataclasses.replace(config, ukf=ukf, calibration=cal, calibration_source=source)
 
 
-def default_strain_model() -> StrainModel:
-    """The estimator's strain observation model of the built-in gauge layout (direction-resolved, from the
-    built-in FE study; computed once, then cached)."""
+def default_strain_model(ib: InstrumentedBearing | None = None, progress=None) -> StrainModel:
+    """The estimator's strain observation model of ``ib``'s gauges (default the built-in HBU3;
+    direction-resolved, from its ring's FE study; computed once, then cached)."""
     from ..simulator import _truth
 
-    return _truth.estimator_strain_model()
+    return _truth.estimator_strain_model(progress=progress, ib=ib)
 
 
-def build_ukf(config: ReplayConfig = ReplayConfig()) -> BearingUKF:
-    """The bearing UKF of the built-in HBU3 with the shipped ring model truncated to ``config.ukf.shapes``."""
-    from ..formats._ringfile import default_ring_model
+def build_ukf(config: ReplayConfig = ReplayConfig(), progress=None) -> BearingUKF:
+    """The bearing UKF of ``config.bearing`` (default the built-in HBU3) with its ring model truncated to
+    ``config.ukf.shapes``; the ring and strain models are derived on first use (``progress`` of the FE
+    studies) and cached."""
+    from ..simulator import _truth
 
+    ib = config.instrumented
     M = config.ukf.shapes
-    ring = default_ring_model()
+    ring = _truth.ring_model(ib, progress=progress)
     if M > ring.M:
         raise ValueError(f"--shapes {M}: the ring model has only M = {ring.M} shapes")
     ring = ring.truncated(M, config.ukf.harmonics)
     if M == 0:
         ring = ring.without_uniform()
-    bearing, strain = hbu3(), default_strain_model()
+    bearing, strain = ib.bearing, default_strain_model(ib, progress)
     if config.calibration is not None:
         bearing, strain = config.calibration.apply(bearing, strain, config.allow_other_bearing)
     meas = StrainMeasurement(ball_set(bearing), ring, strain)
@@ -168,10 +179,3 @@ def described_bearing(ukf: BearingUKF, config: ReplayConfig):
         return b
     return b.replace(axial_interference=b.axial_interference - config.calibration.interference)
 
-
-def file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()

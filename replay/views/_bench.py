@@ -52,12 +52,12 @@ def time_fast_path(ukf, z, v, w, dt, n, repeats: int = 3):
     return best / n * 1e6, steps, (x0, P0, cw0)
 
 
-def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
+def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table", bearing=None) -> dict:
     from flexbearing.estimator import BearingUKFConfig, run_filterpy_reference
 
     from ..pipeline._replay import ReplayConfig, build_ukf
 
-    ukf = build_ukf(ReplayConfig(ukf=BearingUKFConfig(shapes=shapes, **BENCH_UKF), theta=theta))
+    ukf = build_ukf(ReplayConfig(ukf=BearingUKFConfig(shapes=shapes, **BENCH_UKF), theta=theta, bearing=bearing))
     z, v, w, dt, fs = read_segment(log_path, n_fast)
     n_fast = min(n_fast, z.shape[0])
     us_fast, steps, (x0, P0, cw0) = time_fast_path(ukf, z, v, w, dt, n_fast)
@@ -75,7 +75,7 @@ def bench(log_path, shapes=6, n_fast=2000, n_fp=40, theta="table") -> dict:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "peak_rss_mb_1h": None}
 
 
-def bench_mhe(log_path, shapes=6, n_samples=1000, solvers=("gn-rti", "gn-sqp", "ipopt")) -> dict:
+def bench_mhe(log_path, shapes=6, n_samples=1000, solvers=("gn-rti", "gn-sqp", "ipopt"), bearing=None) -> dict:
     """The MHE's cost per update for each solver on the same samples: the UKF (production tuning) runs once
     over the segment and its blocks (cage phases, gauge-offset starts) feed one MHE per solver, timed alone.
     ``realtime_factor`` = segment duration / the MHE's wall time over it (every update and the per-sample
@@ -88,7 +88,7 @@ def bench_mhe(log_path, shapes=6, n_samples=1000, solvers=("gn-rti", "gn-sqp", "
     from ..pipeline._replay import ReplayConfig, build_ukf
 
     cfg = ReplayConfig()
-    cfg = ReplayConfig(ukf=cfg.ukf.replace(shapes=shapes), mhe=cfg.mhe)
+    cfg = ReplayConfig(ukf=cfg.ukf.replace(shapes=shapes), mhe=cfg.mhe, bearing=bearing)
     ukf = build_ukf(cfg)
     chunks = []
     res = replay(log_path, cfg, ukf=ukf, callbacks=(chunks.append,),
@@ -159,8 +159,9 @@ def build_hour_log(src, out, hours: float) -> int:
     return n_total
 
 
-def hour_replay(src, hours: float = 1.0) -> dict:
-    """Replay a ``hours``-long tiled log in a child process: its peak RSS [MB], wall time, samples."""
+def hour_replay(src, hours: float = 1.0, bearing_file=None) -> dict:
+    """Replay a ``hours``-long tiled log in a child process (``--bearing bearing_file`` if given): its peak RSS
+    [MB], wall time, samples."""
     import subprocess
     import sys
     import tempfile
@@ -170,7 +171,9 @@ def hour_replay(src, hours: float = 1.0) -> dict:
         n = build_hour_log(src, log, hours)
         t0 = time.perf_counter()
         out = subprocess.run([sys.executable, "-m", "flexbearing.replay.cli", "replay", str(log), "--out",
-                              str(Path(tmp) / "est.mcap"), "--json"], capture_output=True, text=True, check=True)
+                              str(Path(tmp) / "est.mcap"), "--json",
+                              *(["--bearing", str(bearing_file)] if bearing_file else [])],
+                             capture_output=True, text=True, check=True)
         wall = time.perf_counter() - t0
         rss = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
         r = json.loads(out.stdout)

@@ -433,6 +433,10 @@ class _LogJob:
     plots: bool
     rrd: str | None
     warm_up: bool = True
+    #: The instrumented bearing (None: the built-in HBU3).
+    bearing: object = None
+    #: Gauge calibration file (None: nominal gauges, or the config's [calibration]).
+    calibration: str | None = None
 
 
 def _check_available(specs: Sequence[RunSpec], rrd: bool) -> None:
@@ -498,23 +502,25 @@ def _record(job: _LogJob, spec: RunSpec, res: dict, output_s: float = 0.0) -> di
 def _run_log(job: _LogJob, progress: Callable[[int, int, float], None] | None = None) -> tuple[list[dict], dict]:
     """Replay one log through every run; plots and recording; returns (run records, log record)."""
     from ..pipeline._pipeline import EstimateStream
-    from ..pipeline._replay import build_ukf, load_replay_config
+    from ..pipeline._replay import build_ukf
 
-    base = load_replay_config(job.config)
+    base = _config(job.config, None, job.bearing, job.calibration)
     if job.warm_up:  # the MHE runs the UKF alongside: its warm-up covers both
-        warm_up(job.log, job.config, ("mhe",) if any(s.estimator == "mhe" for s in job.specs) else ("ukf",))
+        warm_up(job.log, job.config, ("mhe",) if any(s.estimator == "mhe" for s in job.specs) else ("ukf",),
+                bearing=job.bearing, calibration=job.calibration)
     rec_cm = contextlib.nullcontext(None)
     if job.rrd:
         from ._rrd import RecordingWriter
 
         rec_cm = RecordingWriter(job.rrd, build_ukf(base).measurement, log_path=job.log,
+                                 surface_radius=base.instrumented.ring.outer_radius,
                                  properties={"comparison": {
                                      "labels": ", ".join(s.label for s in job.specs),
                                      "config": job.config or "defaults", "duration_s": job.duration or "log"}})
     records, kept = [], []
     with rec_cm as rec:
         for k, spec in enumerate(job.specs):
-            cfg = load_replay_config(job.config, spec.shapes)
+            cfg = _config(job.config, spec.shapes, job.bearing, job.calibration)
             ukf = build_ukf(cfg) if spec.estimator == "ukf" else None
             series = _Series()
             cbs = [series]
@@ -601,16 +607,29 @@ def _unique_stems(logs: Sequence[Path]) -> list[str]:
 PRECOMPILE_AFTER_S = 1.0
 
 
-def prepare(config=None, progress: bool = True, precompile_log=None, estimators: Sequence[str] = ("ukf",)) -> None:
-    """The one-time work before the timed runs: the FE study of the strain observation model (computed once
-    per machine, then cached on disk; a progress bar on a terminal). On a first run, while the FE study
+def _config(config, shapes=None, bearing=None, calibration=None):
+    """The replay config of ``config`` (a TOML path or None) with ``shapes``, the instrumented ``bearing`` and
+    the ``calibration`` file."""
+    import dataclasses
+
+    from ..pipeline._replay import load_replay_config
+
+    cfg = load_replay_config(config, shapes, calibration)
+    return cfg if bearing is None else dataclasses.replace(cfg, bearing=bearing)
+
+
+def prepare(config=None, progress: bool = True, precompile_log=None, estimators: Sequence[str] = ("ukf",),
+            bearing=None) -> None:
+    """The one-time work before the timed runs: the FE studies of ``bearing``'s ring model and strain
+    observation model (computed once per machine and bearing, then cached on disk; a progress bar on a
+    terminal). On a first run, while the FE study
     computes (single-threaded, about 1.5 min), a second process compiles the estimators' kernels
     (:func:`precompile` on ``precompile_log``), which would otherwise take another half minute after it."""
     import multiprocessing as mp
     import threading
 
     from .. import _progress
-    from ..simulator._truth import estimator_strain_model
+    from ..simulator._truth import estimator_strain_model, ring_model
 
     t0 = time.perf_counter()
     proc = None
@@ -636,7 +655,9 @@ def prepare(config=None, progress: bool = True, precompile_log=None, estimators:
                         _progress.bar(None, "FE study of the outer ring (first run only, cached)"))))
                 shown[0](done, total, stage)
 
-            estimator_strain_model(progress=fe_progress if progress and _progress.enabled() else None)
+            cb = fe_progress if progress and _progress.enabled() else None
+            ring_model(bearing, progress=cb)
+            estimator_strain_model(progress=cb, ib=bearing)
     finally:
         if timer is not None:
             timer.cancel()
@@ -647,14 +668,13 @@ def prepare(config=None, progress: bool = True, precompile_log=None, estimators:
         log.info("compilation done %.1f s after the start (exit code %s)", time.perf_counter() - t0, proc.exitcode)
 
 
-def _standin_strain_model():
-    """A strain observation model of the built-in gauge layout with the FE model's array shapes and types, from
-    a closed form (the ring on an elastic foundation: G ∝ e^(−β|x|) (cos βx − sin β|x|), x the azimuth from
-    the gauge). For :func:`precompile` only: compiled kernels depend on types, not values."""
-    from flexbearing.model import StrainModel, default_layout, hbu3
+def _standin_strain_model(ib):
+    """A strain observation model of ``ib``'s gauge layout with the FE model's array shapes and types, from a
+    closed form (the ring on an elastic foundation: G ∝ e^(−β|x|) (cos βx − sin β|x|), x the azimuth from the
+    gauge). For :func:`precompile` only: compiled kernels depend on types, not values."""
+    from flexbearing.model import StrainModel
 
-    b = hbu3()
-    lay = default_layout(b)
+    b, lay = ib.bearing, ib.gauges
     n = 360
     az = np.arange(n) * 2 * np.pi / n
     z_rows = np.array([r.outer_groove_center_z for r in b.rows])
@@ -675,17 +695,19 @@ def precompile(log_path, estimators: Sequence[str] = ("ukf",)) -> None:
     """Compile the estimators' kernels (numba, cached on disk) without the FE study: replay the first samples
     of ``log_path`` with the default config and a stand-in strain model; the estimates are discarded."""
     from flexbearing.estimator import BearingUKF
-    from flexbearing.model import StrainMeasurement, ball_set, hbu3
+    from flexbearing.model import StrainMeasurement, ball_set
 
     from ..pipeline._pipeline import replay
     from ..pipeline._replay import load_replay_config
     from ..formats._ringfile import default_ring_model
 
     cfg = load_replay_config(None)
+    ib = cfg.instrumented  # the built-in bearing: its shipped ring model needs no FE study
     ring = default_ring_model().truncated(cfg.ukf.shapes, cfg.ukf.harmonics)
     t_end = max(cfg.ukf.acquire_s, cfg.ukf.refine_s) + WARM_EXTRA_S
     for est in ("mhe",) if "mhe" in estimators else ("ukf",):  # the MHE runs the UKF alongside
-        ukf = BearingUKF(StrainMeasurement(ball_set(hbu3()), ring, _standin_strain_model()), cfg.ukf, theta=cfg.theta)
+        ukf = BearingUKF(StrainMeasurement(ball_set(ib.bearing), ring, _standin_strain_model(ib)), cfg.ukf,
+                         theta=cfg.theta)
         replay(log_path, cfg, estimator=est, ukf=ukf, t_end=t_end)
 
 
@@ -703,14 +725,13 @@ _WARM: set = set()
 WARM_EXTRA_S = 0.05
 
 
-def warm_up(log_path, config=None, estimators: Sequence[str] = ("ukf",)) -> None:
+def warm_up(log_path, config=None, estimators: Sequence[str] = ("ukf",), bearing=None, calibration=None) -> None:
     """Replay the first few samples of ``log_path`` through each estimator not yet run in this process,
     untimed: the compiled kernels are loaded (compiled and cached on disk on a first run, about 30 s). The MHE
     replay runs the UKF too, so it warms both up."""
     from ..pipeline._pipeline import replay
-    from ..pipeline._replay import load_replay_config
 
-    cfg = load_replay_config(config)
+    cfg = _config(config, None, bearing, calibration)
     t_end = max(cfg.ukf.acquire_s, cfg.ukf.refine_s) + WARM_EXTRA_S
     for est in estimators:
         if est in _WARM:
@@ -726,16 +747,17 @@ def compare(logs: Sequence[str | os.PathLike], *, estimators: Sequence[str] = ES
             config: str | os.PathLike | None = None, duration: float | None = None,
             out_dir: str | os.PathLike | None = None, plots: bool = True,
             rrd: Sequence[str | os.PathLike | None] | None = None, jobs: int = 1, warm_up: bool = True,
-            tables: bool = True) -> Comparison:
+            tables: bool = True, bearing=None, calibration: str | os.PathLike | None = None) -> Comparison:
     """Replay every log through every run (:func:`run_specs`); returns the :class:`Comparison`.
 
     ``out_dir`` receives ``comparison.md``, ``comparison.csv`` (``tables``) and, with ``plots``,
     ``STEM-loads.png`` and ``STEM-errors.png`` per log; ``rrd`` is one recording path (or None) per log;
     ``jobs`` > 1 replays logs in that many processes. Raises :class:`CompareError` (a ValueError) for bad
-    arguments, FileNotFoundError for a missing log.
+    arguments, FileNotFoundError for a missing log. ``bearing``: the instrumented bearing of the logs (an
+    :class:`~flexbearing.model.InstrumentedBearing`; None: the built-in HBU3). ``calibration``: a gauge
+    calibration file (``flexbearing calibrate --out``) applied to every run.
     """
     from .. import _progress
-    from ..pipeline._replay import load_replay_config
 
     t0 = time.perf_counter()
     paths = [Path(p) for p in logs]
@@ -751,7 +773,7 @@ def compare(logs: Sequence[str | os.PathLike], *, estimators: Sequence[str] = ES
     rrd = list(rrd) if rrd is not None else [None] * len(paths)
     if len(rrd) != len(paths):
         raise CompareError("rrd: one path (or None) per log")
-    base = load_replay_config(config)
+    base = _config(config, None, bearing, calibration)
     specs = run_specs(list(estimators), base.ukf.shapes, list(shapes))
     _check_available(specs, any(r is not None for r in rrd))
     if (plots or tables) and out_dir is None:
@@ -761,12 +783,16 @@ def compare(logs: Sequence[str | os.PathLike], *, estimators: Sequence[str] = ES
     for r in rrd:
         if r is not None:
             Path(r).parent.mkdir(parents=True, exist_ok=True)
+    from ..pipeline._pipeline import check_log
+
+    for p in paths:  # a log of another bearing is refused before that bearing's models are derived
+        check_log(p, base)
     prepare(config, precompile_log=paths[0] if warm_up else None,
-            estimators=tuple(dict.fromkeys(s.estimator for s in specs)))
+            estimators=tuple(dict.fromkeys(s.estimator for s in specs)), bearing=bearing)
     stems = _unique_stems(paths)
     work = [_LogJob(i, str(p), stems[i], tuple(specs), None if config is None else str(config), duration,
                     None if out_dir is None else str(out_dir), bool(plots), None if rrd[i] is None else str(rrd[i]),
-                    bool(warm_up))
+                    bool(warm_up), bearing, None if calibration is None else str(calibration))
             for i, p in enumerate(paths)]
     n_jobs = min(int(jobs), len(work))
     t_runs = time.perf_counter()

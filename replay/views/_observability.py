@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexbearing.model import LOAD_NAMES, ball_set, hbu3
+from flexbearing.model import LOAD_NAMES, ball_set, instrumented_hbu3
 
 #: The paper's rig case 1 (Table 6) in this package's sign convention (M_y right-hand rule) [N, N m].
 RIG_CASE_1 = np.array([4900.0, -700.0, 0.0, -100.0, -900.0])
@@ -25,18 +25,24 @@ _OUT_OF_SCOPE = ("a layout can only use the FE study's gauge positions; influenc
                  "positions need a new FE study, which this command does not run")
 
 
-def fe_gauge_names(fe) -> tuple[str, ...]:
-    """Names ``row@azimuth_deg`` of the FE study's gauges, in the study's order."""
+def _ib(ib):
+    return instrumented_hbu3() if ib is None else ib
+
+
+def fe_gauge_names(fe, ib=None) -> tuple[str, ...]:
+    """Names ``row@azimuth_deg`` of the FE study's gauges of ``ib`` (default the built-in HBU3), in the
+    study's order."""
     from ..simulator._truth import default_layout_from
 
-    return default_layout_from(fe.gauges).names
+    return default_layout_from(fe.gauges, _ib(ib)).names
 
 
-def read_layout(path, fe) -> list[int]:
+def read_layout(path, fe, ib=None) -> list[int]:
     """Indices into the FE study's gauges of the layout file ``path`` (TOML, docs/observability.md).
 
     ``[[gauges]]`` tables with ``azimuth_deg`` (number) and ``row`` (row name). Any gauge that is not
-    among the FE study's positions is an error naming the file and the gauge.
+    among the FE study's positions is an error naming the file and the gauge. ``ib``: the instrumented
+    bearing of the study (default the built-in HBU3).
     """
     from ..simulator._truth import default_layout_from
 
@@ -53,8 +59,9 @@ def read_layout(path, fe) -> list[int]:
     gauges = data.get("gauges")
     if not isinstance(gauges, list) or not gauges:
         raise ValueError(f"{path}: gauges: at least one [[gauges]] table (azimuth_deg, row) is required")
-    layout = default_layout_from(fe.gauges)
-    row_names = [r.name for r in hbu3().rows]
+    ib = _ib(ib)
+    layout = default_layout_from(fe.gauges, ib)
+    row_names = [r.name for r in ib.bearing.rows]
     fe_az = np.degrees(layout.azimuth) % 360.0
     available = ", ".join(layout.names)
     idx: list[int] = []
@@ -84,22 +91,23 @@ def read_layout(path, fe) -> list[int]:
     return idx
 
 
-def layout_measurement(fe, idx, shapes: int, ring=None):
-    """Measurement model of the FE gauges ``idx`` with the ring model truncated to ``shapes``."""
+def layout_measurement(fe, idx, shapes: int, ring=None, ib=None):
+    """Measurement model of the FE gauges ``idx`` of ``ib`` (default the built-in HBU3) with its ring model
+    (or ``ring``) truncated to ``shapes``."""
     from flexbearing.model import GaugeLayout, StrainMeasurement, StrainModel
 
-    from ..formats._ringfile import default_ring_model
-    from ..simulator._truth import default_layout_from
+    from ..simulator._truth import default_layout_from, ring_model
 
-    full = default_layout_from(fe.gauges)
+    ib = _ib(ib)
+    full = default_layout_from(fe.gauges, ib)
     i = np.asarray(idx, int)
     sub = GaugeLayout(full.azimuth[i], full.z[i], full.row[i], full.gauge_factor[i],
                       tuple(full.names[k] for k in i))
-    ring = default_ring_model() if ring is None else ring
+    ring = ring_model(ib) if ring is None else ring
     if not 0 <= shapes <= ring.M:
         raise ValueError(f"--shapes {shapes}: must be between 0 (rigid) and the ring model's M = {ring.M}")
     sm = StrainModel(fe.strain_azimuth, fe.strain[:, :, i], sub)
-    return StrainMeasurement(ball_set(hbu3()), ring.truncated(shapes), sm)
+    return StrainMeasurement(ball_set(ib.bearing), ring.truncated(shapes), sm)
 
 
 def _finite(x):
@@ -108,11 +116,11 @@ def _finite(x):
 
 
 def observability_report(fe, idx, loads, *, shapes: int = 6, speed_rpm: float = 1000.0,
-                         noise: float = 1e-6) -> dict:
+                         noise: float = 1e-6, ib=None) -> dict:
     """The result in the JSON schema of docs/observability.md (SI units; inf as null)."""
     from flexbearing.model import observability
 
-    meas = layout_measurement(fe, idx, shapes)
+    meas = layout_measurement(fe, idx, shapes, ib=ib)
     o = observability(meas, loads, speed_rpm=speed_rpm, noise=noise)
     return {
         "layout": list(meas.strain.layout.names),
@@ -136,12 +144,12 @@ def observability_report(fe, idx, loads, *, shapes: int = 6, speed_rpm: float = 
 
 
 def sign_report(fe, idx, loads, *, shapes: int = 6, speed_rpm: float = 1000.0, noise: float = 1e-6,
-                amplitudes=None) -> dict:
+                amplitudes=None, ib=None) -> dict:
     """The sign test (:func:`flexbearing.model._observability.sign_separation`) as the JSON object
     ``sign_separation`` of docs/observability.md (SI units; inf as null)."""
     from flexbearing.model import sign_separation
 
-    meas = layout_measurement(fe, idx, shapes)
+    meas = layout_measurement(fe, idx, shapes, ib=ib)
     s = sign_separation(meas, loads, amplitudes, speed_rpm=speed_rpm, noise=noise)
     per = {}
     for j, n in enumerate(LOAD_NAMES):

@@ -453,6 +453,9 @@ class RecordingWriter(AtomicWriter):
         :data:`EXAGGERATION_TARGET` of the raceway radius (stated in the property ``display``).
     properties
         Extra recording properties (estimator settings, ...); see the module docstring.
+    surface_radius
+        Radius of the gauge surface (the ring's outer radius) [m] in the ring view; None: the gauges' ring
+        of the built-in FE study's default ring.
 
     Raises
     ------
@@ -462,7 +465,7 @@ class RecordingWriter(AtomicWriter):
     """
 
     def __init__(self, out_path, measurement, *, log_path, fps: float = 50.0, exaggeration: float | None = None,
-                 properties: dict | None = None):
+                 properties: dict | None = None, surface_radius: float | None = None):
         import rerun as rr
 
         from flexbearing.model import StrainMeasurement
@@ -505,7 +508,7 @@ class RecordingWriter(AtomicWriter):
         self.ball_radius = np.array([0.5 * r.ball_diameter for r in rows])
         from flexbearing.model import RingGeometry
 
-        self.surface_radius = float(RingGeometry().outer_radius)
+        self.surface_radius = float(RingGeometry().outer_radius if surface_radius is None else surface_radius)
         if self.n_gauges != self.measurement.n_gauges:
             raise ValueError(f"{self.log_path}: the log has {self.n_gauges} gauges, the measurement model "
                              f"{self.measurement.n_gauges}")

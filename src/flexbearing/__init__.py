@@ -3,7 +3,7 @@
 The estimation API (all names load lazily, PEP 562: ``import flexbearing`` imports neither numba nor CasADi)::
 
     import flexbearing as fb
-    bearing = fb.hbu3()                                   # or fb.load_bearing("my-bearing.toml")
+    bearing = fb.load_bearing("my-bearing.toml")          # or fb.hbu3(), the built-in default
     cal = fb.calibrate(bearing, ["recordings/calibration.mcap"])
     est = fb.estimate("recordings/rig-case-1.mcap", bearing, calibration=cal, estimator="ukf")
     est.t, est.loads, est.covariance, est.summary, est.to_pandas()
@@ -40,7 +40,9 @@ _EXPORTS = {
     # bearings
     "Bearing": ("flexbearing.model", "Bearing"),
     "hbu3": ("flexbearing.model", "hbu3"),
-    "load_bearing": ("flexbearing.replay", "load_bearing"),
+    "InstrumentedBearing": ("flexbearing.model", "InstrumentedBearing"),
+    "load_bearing": ("flexbearing.replay", "load_instrumented_bearing"),
+    "import_log": ("flexbearing.replay", "import_log"),
     # calibration
     "calibrate": ("flexbearing.replay", "calibrate_bearing"),
     "GaugeCalibration": ("flexbearing.estimator", "GaugeCalibration"),

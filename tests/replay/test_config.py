@@ -131,3 +131,14 @@ def test_missing_file_and_bad_toml(tmp_path):
         load_bearing(_write(tmp_path, "rows = [[[\n"))
     with pytest.raises(ConfigError, match=r"rows: at least one"):
         load_bearing(_write(tmp_path, "name = 'x'\n"))
+
+
+def test_hbu3_file_is_the_built_in_instrumented_bearing():
+    """docs/examples/hbu3.toml read by ``--bearing`` is the built-in instance: the same FE studies (cache key)."""
+    from flexbearing.model import instrumented_hbu3
+    from flexbearing.replay import load_instrumented_bearing, ring_study_settings, study_key
+
+    a, b = load_instrumented_bearing(EXAMPLES / "hbu3.toml"), instrumented_hbu3()
+    assert a.content_hash == b.content_hash and a.raceways() == b.raceways() and a.ring == b.ring
+    assert study_key(a, a.ring, ring_study_settings()) == study_key(b, b.ring, ring_study_settings())
+    assert load_instrumented_bearing(None).content_hash == b.content_hash

@@ -39,7 +39,7 @@ def test_bearing_hash_is_the_content_not_the_name():
 def test_metadata_records_the_hash_and_checks_the_bearing():
     with open_log(RIG) as lg:
         meta = lg.metadata
-    assert meta.bearing == "HBU3" and meta.bearing_hash is None  # shipped before the hash: checked by name
+    assert meta.bearing == "HBU3" and meta.bearing_hash == bearing_hash(hbu3())
     rec = dataclasses.replace(meta, bearing_hash=bearing_hash(hbu3())).to_record()
     back = LogMetadata.from_record(rec)
     assert back.bearing_hash == bearing_hash(hbu3()) and "bearing_hash" not in back.extra
@@ -109,3 +109,56 @@ def test_calibration_records_its_bearing_and_is_refused_by_another(tmp_path):
     # a calibration that records no bearing (written before it was recorded) applies to any
     legacy = GaugeCalibration(names, [1.0] * 8, [0.0] * 8, [0.0] * 8)
     assert legacy.check_bearing(other) is None
+
+
+OWN_TOML = """
+name = "T-14"
+axial_interference = 35e-6
+[materials.outer_ring]
+E = 210e9
+nu = 0.29
+[[rows]]
+name = "outboard"
+n_balls = 14
+ball_diameter = 12.0e-3
+pitch_diameter = 64.0e-3
+inner_conformity = 0.52
+outer_conformity = 0.53
+contact_angle_deg = -34.0
+z = 9.0e-3
+[[rows]]
+name = "inboard"
+n_balls = 14
+ball_diameter = 12.0e-3
+pitch_diameter = 64.0e-3
+inner_conformity = 0.52
+outer_conformity = 0.53
+contact_angle_deg = 34.0
+z = -9.0e-3
+"""
+
+
+@pytest.mark.parametrize("command", [["replay", str(RIG)], ["calibrate", str(ROOT / "recordings" / "calibration.mcap"),
+                                                           "--out", "cal.toml"], ["compare", str(RIG), "--no-plots"]])
+def test_another_bearing_refuses_the_hbu3_log_before_deriving_its_models(command, tmp_path, monkeypatch, capsys):
+    """``--bearing B.toml`` with an HBU3 log: an error naming both bearings, at once (no FE study of B runs:
+    the cache stays empty), exit code 2."""
+    own = tmp_path / "own.toml"
+    own.write_text(OWN_TOML)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("FLEXBEARING_CACHE", str(tmp_path / "cache"))
+    assert main([*command, "--bearing", str(own)]) == 2
+    err = capsys.readouterr().err
+    assert "recorded for bearing 'HBU3'" in err and "the bearing in use is 'T-14'" in err
+    assert not (tmp_path / "cache").exists() or not any((tmp_path / "cache").iterdir())
+
+
+def test_api_takes_the_instrumented_bearing(tmp_path):
+    own = tmp_path / "own.toml"
+    own.write_text(OWN_TOML)
+    ib = fb.load_bearing(own)
+    assert isinstance(ib, fb.InstrumentedBearing) and ib.name == "T-14" and ib.gauges.n == 8
+    with pytest.raises(ValueError, match="the bearing in use is 'T-14'"):
+        fb.estimate(RIG, ib)
+    with pytest.raises(ValueError, match="the bearing in use is 'T-14'"):
+        fb.calibrate(own, [ROOT / "recordings" / "calibration.mcap"])

@@ -109,3 +109,34 @@ def test_not_an_npz(tmp_path):
         load_fe_results(p)
     with pytest.raises(RingFileError, match="no such file"):
         load_fe_results(tmp_path / "missing.npz")
+
+
+def test_external_fe_results_replace_the_built_in_study(ring_fe, tmp_path, capsys):
+    """``flexbearing fe --out`` writes what the estimators need (``strain_rz``, ``strain_dz``); a bearing file
+    naming those results in ``[fe] results`` gets exactly the built-in models from them: the two paths meet.
+    Results whose gauges are not the bearing's are refused, naming the file."""
+    import dataclasses
+
+    from flexbearing.replay import ReplayConfig, build_ukf, load_instrumented_bearing
+
+    out = tmp_path / "fe.npz"
+    assert main(["fe", "--out", str(out), "--json"]) == 0
+    fe = load_fe_results(out)
+    assert fe.strain_rz.shape == (2, 360, 2, 8) and fe.strain_dz.shape == (2, 360, 2, 8)
+    assert fe.meta["bearing"] == "HBU3"
+    toml = tmp_path / "ext.toml"
+    hbu3 = (Path(__file__).resolve().parents[2] / "docs" / "examples" / "hbu3.toml").read_text()
+    toml.write_text(hbu3 + '\n[fe]\nresults = "fe.npz"\n')
+    ib = load_instrumented_bearing(toml)
+    assert ib.fe_results == str(out.resolve())
+    built_in, external = build_ukf(ReplayConfig()), build_ukf(ReplayConfig(bearing=ib))
+    a, b = built_in.measurement, external.measurement
+    np.testing.assert_array_equal(b.strain.G_rz, a.strain.G_rz)
+    np.testing.assert_array_equal(b.strain.G_rz_dz, a.strain.G_rz_dz)
+    assert np.abs(b.ring.coef - a.ring.coef).max() <= 1e-10 * np.abs(a.ring.coef).max()
+    # gauges that are not the bearing's
+    moved = dataclasses.replace(fe, gauges=fe.gauges + [0.0, 1e-3])
+    save_fe_results(tmp_path / "moved.npz", moved)
+    toml.write_text(hbu3 + '\n[fe]\nresults = "moved.npz"\n')
+    with pytest.raises(RingFileError, match=r"moved.npz: gauges: .* the layout disagrees with the FE results"):
+        build_ukf(ReplayConfig(bearing=load_instrumented_bearing(toml)))
