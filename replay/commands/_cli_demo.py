@@ -1,7 +1,11 @@
-"""``flexbearing demo``: the shipped sample logs through the UKF and the MHE, a Rerun recording, the comparison.
+"""``flexbearing demo``: the real workflow on the shipped sample logs: calibrate, replay, compare, record.
 
-No arguments needed: the built-in HBU3 (8 strain gauges on the outer ring, 2 kHz) and the two sample logs
-(``recordings/rig-case-1.mcap``, ``recordings/faults.mcap``), found in the working directory's
+No arguments needed: the built-in HBU3 (8 strain gauges on the outer ring, 2 kHz; ``--bearing`` for another
+bearing's logs in ``--logs``). The demo calibrates the gauges on the rig calibration run
+(``recordings/calibration.mcap``, known loads), replays the two sample logs (``recordings/rig-case-1.mcap``,
+``recordings/faults.mcap``, the same bearing) through the UKF and the MHE with that calibration, prints the
+comparison and, beside it, the UKF's figure on rig-case-1 with the nominal (uncalibrated) gauges. The logs are
+found in the working directory's
 ``recordings/`` (a clone), in the source tree this package runs from (an editable install) or in the
 installation's data folder ``share/flexbearing/recordings`` (a wheel). Writes ``demo.rrd`` (rig-case-1),
 ``demo-faults.rrd`` and the tables and plots under ``demo/`` into the working directory's ``recordings/``
@@ -20,6 +24,8 @@ from pathlib import Path
 
 #: The sample logs of the demo, in order (the first is the main recording, ``demo.rrd``).
 SAMPLE_LOGS = ("rig-case-1.mcap", "faults.mcap")
+#: The rig calibration run the demo calibrates on (known loads; the same bearing as the sample logs).
+CALIBRATION_LOG = "calibration.mcap"
 #: What each sample log is (recordings/README.md).
 ABOUT = {
     "rig-case-1.mcap": "paper Table 6 loads (Fx 4.9 kN, Fy -0.7 kN, Fz 0, Mx -0.1 kN m, My -0.9 kN m) at "
@@ -53,6 +59,12 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="logs replayed in parallel processes (default: 2 on a machine with 2 or more cores)")
     p.add_argument("--no-rrd", action="store_true", help="write no Rerun recording")
+    p.add_argument("--bearing", metavar="FILE.toml", default=None,
+                   help="another instrumented bearing (docs/bearing-config.md): its sample logs (calibration, "
+                   "rig-case-1, faults; seed 1) are simulated into OUT/demo-logs first (FE studies on first use, "
+                   "cached); default: the built-in HBU3 and the shipped logs")
+    p.add_argument("--no-calibration", action="store_true",
+                   help="replay with the nominal gauges (skip the calibration on recordings/calibration.mcap)")
     p.add_argument("--json", action="store_true", help="print the comparison as JSON (as `compare --json`)")
     p.set_defaults(handler=run)
     return p
@@ -76,9 +88,9 @@ def find_sample_logs(dirs: list[Path] | None = None) -> list[Path]:
     dirs = sample_log_dirs() if dirs is None else dirs
     for d in dirs:
         logs = [d / name for name in SAMPLE_LOGS]
-        if all(p.is_file() for p in logs):
+        if all(p.is_file() for p in logs) and (d / CALIBRATION_LOG).is_file():
             return logs
-    raise FileNotFoundError("the sample logs " + ", ".join(SAMPLE_LOGS) + " are in none of "
+    raise FileNotFoundError("the sample logs " + ", ".join((*SAMPLE_LOGS, CALIBRATION_LOG)) + " are in none of "
                             + ", ".join(str(d) for d in dirs) + " (they ship in recordings/ of the repository and "
                             "in share/flexbearing/recordings of an installed wheel)")
 
@@ -110,13 +122,91 @@ def _relative(p) -> str:
         return str(p)
 
 
+def _config(ib):
+    import dataclasses
+
+    from ..pipeline._replay import load_replay_config
+
+    return dataclasses.replace(load_replay_config(None), bearing=ib)
+
+
+def _simulate_logs(ib, folder: Path) -> list[Path]:
+    """The demo's logs for another bearing ``ib``: calibration, rig-case-1 and faults of one physical bearing
+    (seed 1), as recordings/regenerate.sh writes the HBU3's."""
+    from ..simulator._simulate import simulate
+    from ..simulator._truth import default_truth_models
+
+    folder.mkdir(parents=True, exist_ok=True)
+    bundle = default_truth_models(ib=ib)
+    out = []
+    for scenario, dur, name in (("rig-case-1", 2.0, SAMPLE_LOGS[0]), ("faults", 3.0, SAMPLE_LOGS[1]),
+                                ("calibration", 2.2, CALIBRATION_LOG)):
+        path = folder / name
+        if not path.is_file():
+            simulate(bundle, scenario, dur, 1, path)
+        out.append(path)
+    return out[:2]
+
+
+def _calibrate(cal_log: Path, out: Path, ib=None) -> tuple[Path, dict, float, bool]:
+    """Calibrate ``ib`` (None: the built-in bearing) on ``cal_log`` (as ``flexbearing calibrate``); the file,
+    report, seconds, and whether an earlier run's calibration of the same log and bearing was reused (the fit
+    is deterministic; its provenance records the log's SHA-256 and the bearing's content hash)."""
+    import time
+
+    from ..formats._atomic import file_sha256
+    from ..formats._calfile import read_calibration, write_calibration
+    from ..formats._config import read_toml
+    from ..pipeline._calibrate import calibrate
+
+    t0 = time.perf_counter()
+    cfg = _config(ib)
+    path = out / "calibration.toml"
+    key = {"log_sha256": file_sha256(cal_log), "instrumented_hash": cfg.instrumented.content_hash}
+    if path.is_file():
+        try:
+            prov = read_toml(path).get("calibration_provenance", {})
+            if all(prov.get(k) == v for k, v in key.items()):
+                cal = read_calibration(path)
+                return path, {"n_samples": cal.n_samples, "calibration": cal.to_dict()}, time.perf_counter() - t0, True
+        except ValueError:
+            pass  # unreadable: fitted again and overwritten (the demo's own output)
+    cal, report = calibrate([cal_log], cfg)
+    write_calibration(cal, path, {"logs": [str(cal_log)], "samples_per_log": [report["n_samples"]],
+                                  "stride": report["stride"], "shapes": report["shapes"], "written_by": "demo",
+                                  **key})
+    return path, report, time.perf_counter() - t0, False
+
+
+def _nominal_line(log_path: Path, calibrated: dict, ib=None, t_end=None) -> str:
+    """One line: the UKF's RMSE on ``log_path`` (up to ``t_end``) with the nominal gauges, beside the calibrated
+    ``calibrated`` accuracy of the same log."""
+    from ..pipeline._pipeline import replay
+
+    nom = replay(log_path, _config(ib), t_end=t_end)["accuracy"]
+    names = ("Fx", "Fy", "Fz", "Mx", "My")
+    units = ("N", "N", "N", "N m", "N m")
+    parts = [f"{n} {calibrated[n]['rmse']:.0f} (nominal {nom[n]['rmse']:.0f}) {u}" for n, u in zip(names, units)]
+    return f"UKF RMSE on {log_path.name}, calibrated gauges (nominal gauges): " + ", ".join(parts)
+
+
 def run(args) -> int:
+    import time
+
+    t_start = time.perf_counter()
     from ._cli_compare import json_default
     from ..views._compare import compare, mhe_available, rrd_available
 
-    logs = find_sample_logs()
     base = Path(args.out) if args.out else output_base()
     base.mkdir(parents=True, exist_ok=True)
+    ib = None
+    if args.bearing is not None:
+        from ..formats._config import load_instrumented_bearing
+
+        ib = load_instrumented_bearing(args.bearing)
+        logs = _simulate_logs(ib, base / "demo-logs")
+    else:
+        logs = find_sample_logs()
     est = [e.strip() for e in args.estimators.split(",") if e.strip()]
     if "mhe" in est and not mhe_available():
         print("flexbearing demo: the MHE is not available in this installation: the UKF only", file=sys.stderr)
@@ -128,18 +218,40 @@ def run(args) -> int:
         else:
             print("flexbearing demo: Rerun recordings are not available in this installation: no .rrd",
                   file=sys.stderr)
-    res = compare(logs, estimators=est, out_dir=base / "demo", rrd=rrd, jobs=args.jobs, duration=args.duration)
+    cal_path, cal_report, cal_s, reused = None, None, 0.0, False
+    if not args.no_calibration:
+        (base / "demo").mkdir(parents=True, exist_ok=True)
+        cal_path, cal_report, cal_s, reused = _calibrate(logs[0].parent / CALIBRATION_LOG, base / "demo", ib)
+    res = compare(logs, estimators=est, out_dir=base / "demo", rrd=rrd, jobs=args.jobs, duration=args.duration,
+                  calibration=cal_path, bearing=ib)
     if args.json:
         print(json.dumps(res.to_json(), indent=2, default=json_default))
         return 0
     names = " and the ".join(e.upper() for e in est)
-    print(f"flexbearing demo: the built-in HBU3 wheel bearing, 8 strain gauges on the outer ring at 2 kHz, "
-          f"through the {names} (flexible ring model, M = {res.runs[0]['shapes']}):")
+    if ib is None:
+        print(f"flexbearing demo: the built-in HBU3 wheel bearing, 8 strain gauges on the outer ring at 2 kHz, "
+              f"through the {names} (flexible ring model, M = {res.runs[0]['shapes']}):")
+    else:
+        print(f"flexbearing demo: bearing {ib.name!r} ({args.bearing}), {ib.gauges.n} strain gauges on the outer "
+              f"ring, logs simulated for it, through the {names} (flexible ring model, M = {res.runs[0]['shapes']}):")
     for p in logs:
         print(f"  {_relative(p)}: {ABOUT[p.name]}")
+    if cal_path is not None:
+        c = cal_report["calibration"]
+        gains = ", ".join(f"{g:.3f}" for g in c["gain"])
+        how = ("reused from the previous run" if reused else f"written to {_relative(cal_path)}, {cal_s:.0f} s")
+        print(f"calibrated on {_relative(logs[0].parent / CALIBRATION_LOG)} (the rig's known loads, "
+              f"{cal_report['n_samples']} samples; {how}): gains {gains}; preload deviation "
+              f"{1e6 * c['interference_m']:+.1f} µm; applied to every run below")
+    else:
+        print("nominal gauges (--no-calibration)")
     print()
     print(res.format_text())
     print()
+    if cal_path is not None:
+        first = next(r for r in res.runs if r["estimator"] == "ukf" and Path(r["log"]).name == logs[0].name)
+        print(_nominal_line(logs[0], first["accuracy"], ib, args.duration))
+        print()
     if rrd:
         main = _relative(rrd[0])
         print("recording: " + ", ".join(f"{_relative(r)} ({p.stem})" for r, p in zip(rrd, logs)))
@@ -149,6 +261,6 @@ def run(args) -> int:
             print(f"    {line}")
     print(f"tables:    {_relative(res.tables['markdown'])}, {_relative(res.tables['csv'])}")
     print("plots:     " + ", ".join(_relative(p) for lg in res.logs for p in lg["plots"]))
-    print(f"took {res.wall_s:.0f} s (a machine's first run includes the FE study and the compilation; both are "
-          f"cached for the next)")
+    print(f"took {time.perf_counter() - t_start:.0f} s (a machine's first run includes the FE studies, the "
+          f"compilation and the calibration; all are cached for the next)")
     return 0

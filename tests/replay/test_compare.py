@@ -308,3 +308,7 @@ def test_demo_from_elsewhere(tmp_path, monkeypatch, fe_cache):
     # the comparison table per log and pooled, and what the recording shows
     assert text.count("\n  ukf ") == 6 and "all logs: 2 logs" in text
     assert "Loads: Fx, Fy, Fz, Mx, My" in text
+    # the real workflow: calibrated on the rig run, applied to every run, the nominal figure beside it
+    assert "calibrated on " in text and "calibration.mcap" in text and "applied to every run below" in text
+    assert (tmp_path / "demo" / "calibration.toml").is_file()
+    assert "UKF RMSE on rig-case-1.mcap, calibrated gauges (nominal gauges): Fx " in text
