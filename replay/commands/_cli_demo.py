@@ -195,7 +195,7 @@ def run(args) -> int:
 
     t_start = time.perf_counter()
     from ._cli_compare import json_default
-    from ..views._compare import compare, mhe_available, rrd_available
+    from ..views._compare import compare, mhe_available, prepare, rrd_available
 
     base = Path(args.out) if args.out else output_base()
     base.mkdir(parents=True, exist_ok=True)
@@ -219,6 +219,9 @@ def run(args) -> int:
             print("flexbearing demo: Rerun recordings are not available in this installation: no .rrd",
                   file=sys.stderr)
     cal_path, cal_report, cal_s, reused = None, None, 0.0, False
+    # the one-time work first (FE studies, and meanwhile the compilation in a second process), so that the
+    # calibration and the runs find both ready
+    prepare(None, precompile_log=logs[0], estimators=tuple(est), bearing=ib)
     if not args.no_calibration:
         (base / "demo").mkdir(parents=True, exist_ok=True)
         cal_path, cal_report, cal_s, reused = _calibrate(logs[0].parent / CALIBRATION_LOG, base / "demo", ib)
