@@ -28,7 +28,7 @@ def default(ring_fe_study):
 
 def _ring_case(k_f=1.0e9, n_azimuth=72):
     g = plain_ring(foundation_stiffness=k_f)
-    rw = Raceway("ring", z_groove=0.0, groove_radius=g.bore_radius - 6.73e-3,
+    rw = Raceway("ring", z_groove=0.0, groove_radius=g.bore_radius - 6.73e-3, groove_curvature=6.73e-3,
                  contact_angle=0.0, a=1.0e-3, b=1.9e-3)
     R_c = 0.5 * (g.bore_radius + g.outer_radius)
     s = FESettings(n_azimuth=n_azimuth, n_radial=2, n_axial=2, profile_radius=R_c,

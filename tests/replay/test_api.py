@@ -78,7 +78,7 @@ def test_errors_name_the_argument(tmp_path):
     with pytest.raises(ValueError, match="estimator must be one of"):
         fb.estimate(RIG, estimator="kalman")
     other = fb.hbu3().replace(name="other")
-    with pytest.raises(ValueError, match="'other'.*measurement="):
+    with pytest.raises(ValueError, match="recorded for bearing 'HBU3'.*the bearing in use is 'other'"):
         fb.estimate(RIG, other)
     with pytest.raises(TypeError, match="calibration must be"):
         fb.estimate(RIG, calibration=3.0)

@@ -302,7 +302,7 @@ def test_cli_list_and_run(truth_models, tmp_path, monkeypatch, capsys):
     # the sub-command imports the FE bundle when it runs: stand in the session's truth models for it (there
     # is no public hook; this patches the private module by name in sys.modules)
     fake = types.ModuleType("flexbearing.replay.simulator._truth")
-    fake.default_truth_models = lambda: truth_models
+    fake.default_truth_models = lambda ib=None, progress=None: truth_models
     monkeypatch.setitem(sys.modules, "flexbearing.replay.simulator._truth", fake)
     args = parser.parse_args(["simulate", "--list"])
     assert args.handler(args) == 0
