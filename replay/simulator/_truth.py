@@ -108,7 +108,7 @@ def run_study(geometry: RingGeometry, settings: FESettings, gauges=None, progres
     settings = _settings(ib, settings)
     raceways = ib.raceways()
     gauges = ib.gauge_points() if gauges is None else np.asarray(gauges, float)
-    key = _key(geometry, settings, raceways, np.round(gauges, 12).tolist())
+    key = study_key(ib, geometry, settings, gauges)
     path = cache_dir() / f"fe-{key}.npz"
     rz_path = cache_dir() / f"fe-{key}-strain_rz.npy"
     if study is not None:

@@ -111,31 +111,24 @@ def test_calibration_records_its_bearing_and_is_refused_by_another(tmp_path):
     assert legacy.check_bearing(other) is None
 
 
+_OWN_ROW = """
+[[rows]]
+name = "{name}"
+n_balls = 14
+ball_diameter = 12.0e-3
+pitch_diameter = 64.0e-3
+inner_conformity = 0.52
+outer_conformity = 0.53
+contact_angle_deg = {angle}
+z = {z}
+"""
 OWN_TOML = """
 name = "T-14"
 axial_interference = 35e-6
 [materials.outer_ring]
 E = 210e9
 nu = 0.29
-[[rows]]
-name = "outboard"
-n_balls = 14
-ball_diameter = 12.0e-3
-pitch_diameter = 64.0e-3
-inner_conformity = 0.52
-outer_conformity = 0.53
-contact_angle_deg = -34.0
-z = 9.0e-3
-[[rows]]
-name = "inboard"
-n_balls = 14
-ball_diameter = 12.0e-3
-pitch_diameter = 64.0e-3
-inner_conformity = 0.52
-outer_conformity = 0.53
-contact_angle_deg = 34.0
-z = -9.0e-3
-"""
+""" + _OWN_ROW.format(name="outboard", angle=-34.0, z=9.0e-3) + _OWN_ROW.format(name="inboard", angle=34.0, z=-9.0e-3)
 
 
 @pytest.mark.parametrize("command", [["replay", str(RIG)], ["calibrate", str(ROOT / "recordings" / "calibration.mcap"),
