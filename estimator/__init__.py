@@ -1,7 +1,9 @@
 """State estimators fed by a measurement model from :mod:`flexbearing.model`.
 
 * :mod:`._ukf`: an unscented Kalman filter with batched measurement function, per-gauge masking,
-  innovation gating and covariance safeguards; reproduces ``filterpy``'s UKF to round-off.
+  innovation gating and covariance safeguards; reproduces ``filterpy``'s UKF to round-off (also with
+  filterpy's ``residual_z`` / ``z_mean_fn`` hooks); non-finite values raise :class:`NonFiniteError` or are
+  recovered and counted (``on_nonfinite``).
 * :mod:`._bearing_ukf`: the bearing UKF (loads, cage phases, gauge errors from strain), compiled whole
   step; :func:`run_filterpy_reference` runs the same filter through filterpy.
 * :mod:`._fast_h`: the compiled flexible bearing and strain model (numba kernels).
@@ -27,8 +29,10 @@ from ._mhe import MHE, MHEEstimate, MHERun, MHESettings, run_mhe, whitening
 from ._tangent import tangent_batch
 from ._tracking import BearingTracker, MHETracker, TrackedBlock, TrackerStats
 from ._ukf import (
+    NONFINITE_KINDS,
     UKF,
     FilterRun,
+    NonFiniteError,
     UKFSettings,
     predict,
     run_filterpy,
@@ -43,7 +47,7 @@ from ._ukf import (
 __all__ = [
     # generic UKF and MHE
     "UKF", "FilterRun", "UKFSettings", "predict", "run_filterpy", "run_ukf", "sigma_points", "sigma_weights",
-    "update", "weighted_mean", "wrap_residual",
+    "update", "weighted_mean", "wrap_residual", "NonFiniteError", "NONFINITE_KINDS",
     "MHE", "MHEEstimate", "MHERun", "MHESettings", "run_mhe", "whitening",
     # the bearing estimators and their compiled models
     "BearingUKF", "BearingUKFConfig", "BlockResult", "StateLayout", "UKFCounters", "run_filterpy_reference",

@@ -55,12 +55,45 @@ then effectively unknown): the transform folds the residuals, the closed form ke
 Angles (``angle_indices`` with ``angle_periods`` T) are kept in :math:`[-T/2, T/2)`: circular weighted mean of
 the sigma points, residuals wrapped into :math:`[-T/2, T/2)`, and :math:`x \oplus \delta` wraps after adding.
 Sigma points themselves are not wrapped (``h`` must be T-periodic in the angle, as a cage phase is).
+
+Hooks (filterpy's constructor arguments, same names and meaning) replace the built-in arithmetic where a state
+or a measurement is not a plain vector, e.g. a bearing crossing ±π: ``x_mean_fn(sigmas, Wm)`` and
+``z_mean_fn(sigmas_h, Wm)`` return the mean of the (n_sigma, n) points, ``residual_x(a, b)`` /
+``residual_z(a, b)`` the difference a ⊖ b, ``state_add(x, dx)`` the sum x ⊕ dx. Unlike filterpy (one sigma point
+per call) residuals are called batched, ``a`` of shape (n_sigma, n) with ``b`` (n,), and once with two (n,)
+vectors for the innovation: write them with ``[..., i]`` indexing, which serves both. A given hook replaces the
+built-in angle handling of ``angle_indices`` for its quantity. ``z_mean_fn`` and ``residual_z`` always see all
+n_z gauges (non-participating ones are dropped after the hook, so fixed column indices stay valid).
+
+Noise: a scalar (or 0-d) R means R·I as in filterpy's ``update(z, R=r)``; a scalar Q means Q·I too (filterpy's
+``predict`` would add a scalar Q to every element of P, which is never meant; :func:`run_filterpy` gives it Q·I).
+Any other shape than (n, n) is refused with a ValueError.
+
+Non-finite values: ``dpotrf`` factorises a NaN matrix without complaint, so a NaN would otherwise spread
+silently. Each step tests P on entry to the predict and the arrays it has computed anyway with one
+``np.isfinite(...).all()`` each (no change on finite inputs): the ``fx`` output, the prior's sigma points, the
+``h`` output (gauges taking part), S, and the posterior x and P. ``settings.on_nonfinite`` decides what
+happens (kinds are the keys of ``UKF.n_nonfinite``):
+
+``"raise"`` (default) raises :class:`NonFiniteError` (a ValueError and a FloatingPointError) with a one-line
+message and ``.kind``; the caller decides (the MHE's arrival update catches it and counts a skip).
+``"recover"`` rejects the step: a predict whose ``fx`` output or sigma points are non-finite keeps x and
+returns P + Q_d (``"fx"``, ``"sigmas"``); an update with non-finite ``h`` output, S or posterior is skipped,
+the prior returned (``"hx"``, ``"S"``, ``"posterior"``). The result's ``nonfinite`` names the kinds.
+
+A non-finite x or P given to :func:`predict` / :func:`update` (``"P"``) always raises: a stateless step has no
+finite state to fall back to. The :class:`UKF` class, which keeps a copy of its last finite (x, P), restores
+it under ``"recover"`` (counted, logged) and performs the step from there. Non-finite measurement entries
+(``"z"``) are missing data in both modes: those gauges drop out of the update (counted, never raised).
+:class:`UKF` and :func:`run_ukf` log the first occurrence of each kind through :mod:`logging`, later ones are
+only counted.
 """
 
 from __future__ import annotations
 
+import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any, Callable, NamedTuple, Sequence
 
@@ -68,6 +101,8 @@ import numpy as np
 from scipy.linalg.lapack import dpotrf, dpotrs
 
 __all__ = [
+    "NonFiniteError",
+    "NONFINITE_KINDS",
     "UKFSettings",
     "UKFParams",
     "SigmaWeights",
@@ -89,6 +124,35 @@ __all__ = [
 _TWO_PI = 2.0 * math.pi
 _GATES = ("off", "joint", "per_gauge")
 _NOISE = ("discrete", "density")
+_ON_NONFINITE = ("raise", "recover")
+_log = logging.getLogger(__name__)
+
+#: Kinds of non-finite value told apart (keys of ``UKF.n_nonfinite`` and ``FilterRun.n_nonfinite``).
+NONFINITE_KINDS = ("P", "sigmas", "fx", "hx", "S", "posterior", "z")
+
+#: What ``on_nonfinite="recover"`` does per kind (the text of the log line).
+_RECOVERY = {
+    "P": "x or P not finite on entry: the last finite (x, P) restored",
+    "sigmas": "sigma points not finite although x and P are (overflow, or a hook's NaN): step rejected "
+    "(predict: x kept, P + Q; update: skipped)",
+    "fx": "fx returned non-finite values: prediction rejected, x kept, P + Q",
+    "hx": "h returned non-finite values: update skipped, prior kept",
+    "S": "innovation covariance S not finite (check R): update skipped, prior kept",
+    "posterior": "posterior x or P not finite: update skipped, prior kept",
+    "z": "non-finite measurement entries: those gauges dropped from the update",
+}
+
+
+class NonFiniteError(ValueError, FloatingPointError):
+    """A non-finite value in the UKF (``on_nonfinite="raise"``, or a non-finite x/P given to a pure step).
+
+    ``kind`` is one of :data:`NONFINITE_KINDS`. A ValueError so that callers catching bad-input errors (the
+    MHE's arrival update) keep working; a FloatingPointError because that is what it is.
+    """
+
+    def __init__(self, kind: str, message: str):
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -135,6 +199,11 @@ class UKFSettings:
     #: Relative eigenvalue floor [-] of the fallback square root used when Cholesky fails: eigenvalues
     #: below ``eig_floor * max eigenvalue`` are raised to it (negative ones included).
     eig_floor: float = 1e-12
+    #: Non-finite sigma points, ``fx`` or ``h`` output, S or posterior: ``"raise"`` a :class:`NonFiniteError`,
+    #: or ``"recover"`` by rejecting the step (module docstring). Default raise: the generic UKF is a
+    #: building block whose caller knows the right recovery (the MHE catches it and counts a skip); a NaN
+    #: usually means a bug in ``fx``/``h`` that should be seen. Non-finite z entries never raise.
+    on_nonfinite: str = "raise"
 
     def __post_init__(self):
         if not self.alpha > 0:
@@ -155,6 +224,8 @@ class UKFSettings:
             raise ValueError("gate_probability must lie in (0, 1)")
         if not 0.0 <= self.eig_floor < 1.0:
             raise ValueError("eig_floor must lie in [0, 1)")
+        if self.on_nonfinite not in _ON_NONFINITE:
+            raise ValueError(f"on_nonfinite must be one of {_ON_NONFINITE}, got {self.on_nonfinite!r}")
 
 
 #: Alias under the name used in the design brief; the settings are hyperparameters, not model parameters
@@ -237,8 +308,8 @@ def weighted_mean(sig: np.ndarray, Wm: np.ndarray, ang: np.ndarray, per: np.ndar
 def _sqrt_fallback(A: np.ndarray, eig_floor: float) -> np.ndarray:
     """Lower square root ``V sqrt(max(w, floor))`` of the symmetric part of A (A = M M^T after clipping)."""
     A = 0.5 * (A + A.T)
-    if not np.all(np.isfinite(A)):
-        raise np.linalg.LinAlgError("covariance contains non-finite values")
+    if not np.isfinite(A).all():  # a NaN factor: the caller's finiteness check downstream reports it
+        return np.full_like(A, np.nan)
     w, V = np.linalg.eigh(A)
     floor = eig_floor * max(float(w[-1]), 0.0)
     return V * np.sqrt(np.maximum(w, floor))
@@ -257,6 +328,33 @@ def _chol(A: np.ndarray, eig_floor: float) -> tuple[np.ndarray, int]:
 
 def _sym(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
+
+
+def _finite(a: np.ndarray) -> bool:
+    """The one cheap check per computed array."""
+    return bool(np.isfinite(a).all())
+
+
+def _noise_matrix(A, n: int, name: str = "R") -> np.ndarray:
+    """Noise covariance as an (n, n) float array: a scalar or 0-d ``A`` means ``A·I`` (filterpy's
+    ``eye(dim_z) * R``); any other shape than (n, n) is refused (a (n,) vector would broadcast row-wise)."""
+    A = np.asarray(A, dtype=float)
+    if A.ndim == 0:
+        return np.eye(n) * A
+    if A.shape != (n, n):
+        raise ValueError(f"{name} must be a scalar (meaning {name}·I) or a ({n}, {n}) matrix, got shape {A.shape}")
+    return A
+
+
+def _state_kind(x: np.ndarray, P: np.ndarray, fallback: str) -> str:
+    """Kind of a non-finite result: "P" if the state given was already non-finite, else ``fallback``
+    (evaluated on the failure path only)."""
+    return "P" if not (_finite(x) and _finite(P)) else fallback
+
+
+def _raise_state(stage: str):
+    raise NonFiniteError("P", f"UKF {stage}: x or P is not finite on entry (a stateless step has no finite state "
+                         "to fall back to; UKF(on_nonfinite='recover') restores its last finite one)")
 
 
 def _sigmas_from(x: np.ndarray, P: np.ndarray, w: SigmaWeights, eig_floor: float):
@@ -283,6 +381,9 @@ class PredictResult(NamedTuple):
     sigmas: np.ndarray
     #: Number of Cholesky failures replaced by the eigenvalue-clipped square root in this call (0..2).
     n_sqrt_fallback: int
+    #: Kinds of non-finite value met (:data:`NONFINITE_KINDS`); non-empty: the prediction was rejected
+    #: (``on_nonfinite="recover"``): x kept, P + Q_d.
+    nonfinite: tuple[str, ...] = ()
 
 
 class UpdateResult(NamedTuple):
@@ -307,6 +408,9 @@ class UpdateResult(NamedTuple):
     used: np.ndarray
     #: Number of Cholesky failures of S replaced by the eigenvalue-clipped fallback (0 or 1 per factor).
     n_sqrt_fallback: int
+    #: Kinds of non-finite value met (:data:`NONFINITE_KINDS`). Any but ``"z"`` (non-finite entries of z,
+    #: dropped like masked gauges): the update was skipped (``on_nonfinite="recover"``) and the prior returned.
+    nonfinite: tuple[str, ...] = ()
 
 
 def sigma_points(x, P, settings: UKFSettings = _DEFAULT) -> tuple[np.ndarray, int]:
@@ -325,6 +429,8 @@ def predict(
     params: Any = None,
     *,
     settings: UKFSettings = _DEFAULT,
+    x_mean_fn: Callable | None = None,
+    residual_x: Callable | None = None,
 ) -> PredictResult:
     """Predict step (eq. above) with ``fx`` batched over sigma points.
 
@@ -334,35 +440,106 @@ def predict(
         Posterior mean and covariance of the previous sample.
     fx : callable ``fx(sigmas (n_sigma, n_x), dt, params) -> (n_sigma, n_x)`` or None
         State transition, called once per step for all sigma points. None: random walk (identity).
-    Q : (n_x, n_x)
+    Q : (n_x, n_x) or scalar (meaning Q·I)
         Process noise, per step (``settings.process_noise="discrete"``) or per second (``"density"``).
     dt : float
         Step length [s], passed to ``fx`` and used to scale a density Q.
     params : any
         Per-sample parameters passed to ``fx``.
+    x_mean_fn, residual_x : callable or None
+        filterpy's hooks (module docstring): ``x_mean_fn(sigmas, Wm) -> (n_x,)``,
+        ``residual_x(a (n_sigma, n_x), b (n_x,)) -> a ⊖ b``. None: built-in (circular for angle states).
+
+    Non-finite sigma points or ``fx`` output: :class:`NonFiniteError` or, with ``on_nonfinite="recover"``,
+    x kept and P + Q_d returned (``nonfinite`` names the kind). A non-finite x or P given always raises.
     """
     x = np.asarray(x, dtype=float)
     P = np.asarray(P, dtype=float)
     n = x.shape[0]
     w = sigma_weights(n, settings)
-    Qd = np.asarray(Q, dtype=float) if Q is not None else np.zeros((n, n))
+    Qd = _noise_matrix(Q, n, "Q") if Q is not None else np.zeros((n, n))
     if settings.process_noise == "density":
         Qd = Qd * dt
     floor = settings.eig_floor
-    if fx is None and not settings.filterpy_compatible:
+    if not _finite(P):  # dpotrf reads one triangle and does not look at NaN: test P itself
+        _raise_state("predict")
+    if fx is None and not settings.filterpy_compatible and x_mean_fn is None and residual_x is None:
         xp = wrap_residual(x.copy(), w.ang, w.per)  # closed form of the UT for a linear f
         Pp = P + Qd
         nf = 0
     else:
-        sig, nf = _sigmas_from(x, P, w, floor)
-        sf = sig if fx is None else np.asarray(fx(sig, dt, params), dtype=float)
-        xp = weighted_mean(sf, w.Wm, w.ang, w.per)
-        d = wrap_residual(sf - xp, w.ang, w.per)
+        sig, nf = _sigmas_from(x, P, w, floor)  # non-finite (x, or overflow): seen in sf or sig_p below
+        if fx is None:
+            sf = sig
+        else:
+            sf = np.asarray(fx(sig, dt, params), dtype=float)
+            if not _finite(sf):
+                return _predict_rejected("fx", x, P, Qd, w, settings, nf, _bad_rows(sf))
+        if x_mean_fn is None:
+            xp = weighted_mean(sf, w.Wm, w.ang, w.per)
+        else:
+            xp = np.asarray(x_mean_fn(sf, w.Wm), dtype=float)
+        if residual_x is None:
+            d = wrap_residual(sf - xp, w.ang, w.per)
+        else:
+            d = np.asarray(residual_x(sf, xp), dtype=float)
         Pp = d.T @ (w.Wc[:, None] * d) + Qd
     if settings.symmetrize:
         Pp = _sym(Pp)
     sig_p, nf2 = _sigmas_from(xp, Pp, w, floor)  # filterpy 2.0 regenerates the points from the prior
+    if not _finite(sig_p):  # covers a non-finite (xp, Pp) too
+        return _predict_rejected("sigmas", x, P, Qd, w, settings, nf)
     return PredictResult(xp, Pp, sig_p, nf + nf2)
+
+
+#: Message of a non-finite value per kind (the raised NonFiniteError's text).
+_WHAT = {
+    "sigmas": "sigma points not finite although x and P are (overflow of (n+lambda) P, or a hook returned NaN)",
+    "fx": "fx returned non-finite values",
+    "hx": "h returned non-finite values for the gauges taking part",
+    "S": "the innovation covariance S is not finite (non-finite R, or overflow)",
+    "posterior": "the posterior x or P is not finite (overflow in the gain)",
+}
+
+
+def _bad_rows(a: np.ndarray) -> str:
+    """' at k of N sigma points' for an error message (failure path only)."""
+    return f" at {int((~np.isfinite(a)).reshape(a.shape[0], -1).any(axis=1).sum())} of {a.shape[0]} sigma points"
+
+
+def _predict_rejected(kind, x, P, Qd, w, settings, nf, detail="") -> PredictResult:
+    """Recovery of a predict: x kept (angles wrapped), P + Q_d, its sigma points; or raise."""
+    kind = _state_kind(x, P, kind)
+    if kind == "P":
+        _raise_state("predict")
+    what = _WHAT[kind] + detail
+    if settings.on_nonfinite == "raise":
+        raise NonFiniteError(kind, f"UKF predict: {what} (on_nonfinite='raise'; 'recover' keeps x and adds Q to P)")
+    xp = wrap_residual(x.copy(), w.ang, w.per)
+    Pp = P + Qd
+    if settings.symmetrize:
+        Pp = _sym(Pp)
+    sig_p, nf2 = _sigmas_from(xp, Pp, w, settings.eig_floor)
+    if not _finite(sig_p):
+        raise NonFiniteError(kind, f"UKF predict: {what}, and the recovery (x, P + Q) is not finite either")
+    return PredictResult(xp, Pp, sig_p, nf + nf2, (kind,))
+
+
+def _update_rejected(kind, x, P, sigmas, n_z, nf, kinds, settings, detail="", innov=None, S_full=None):
+    """Recovery of an update: the prior returned unchanged, no gauge used; or raise."""
+    if kind != "P" and not _finite(sigmas):
+        kind = "sigmas"
+    kind = _state_kind(x, P, kind)
+    if kind == "P":
+        _raise_state("update")
+    if settings.on_nonfinite == "raise":
+        raise NonFiniteError(kind, f"UKF update: {_WHAT[kind]}{detail} (on_nonfinite='raise'; 'recover' skips the "
+                             "update)")
+    if innov is None:
+        innov = np.full(n_z, np.nan)
+    if S_full is None:
+        S_full = np.full((n_z, n_z), np.nan)
+    return UpdateResult(x, P, innov, S_full, math.nan, 0, False, np.zeros(n_z, dtype=bool), nf, kinds + (kind,))
 
 
 def update(
@@ -376,6 +553,10 @@ def update(
     params: Any = None,
     *,
     settings: UKFSettings = _DEFAULT,
+    z_mean_fn: Callable | None = None,
+    residual_z: Callable | None = None,
+    residual_x: Callable | None = None,
+    state_add: Callable | None = None,
 ) -> UpdateResult:
     """Measurement update with ``h`` called once for all sigma points.
 
@@ -386,44 +567,73 @@ def update(
     sigmas : (2n_x+1, n_x)
         The prior's sigma points (``PredictResult.sigmas``).
     z : (n_z,)
-        Measurement; non-finite entries drop out like masked gauges.
+        Measurement; non-finite entries drop out like masked gauges (``nonfinite`` then contains ``"z"``).
     h : callable ``h(sigmas (n_sigma, n_x), params) -> (n_sigma, n_z)``
         Measurement function for all gauges (columns of non-participating gauges are discarded).
-    R : (n_z, n_z)
+    R : (n_z, n_z) or scalar (meaning R·I)
         Measurement noise covariance of all gauges.
     mask : (n_z,) bool or None
         Gauges taking part in this update (None: all). Masked gauges drop out of z, R and ẑ.
     params : any
         Per-sample parameters passed to ``h``.
+    z_mean_fn, residual_z, residual_x, state_add : callable or None
+        filterpy's hooks (module docstring): ``z_mean_fn(sigmas_h (n_sigma, n_z), Wm) -> (n_z,)``,
+        ``residual_z(a, b)`` (a (n_sigma, n_z) or (n_z,), b (n_z,); full n_z width), ``residual_x(a, b)``,
+        ``state_add(x, dx)``. None: built-in (plain for z, circular for angle states).
+
+    Non-finite ``h`` output (gauges taking part), S or posterior: :class:`NonFiniteError` or, with
+    ``on_nonfinite="recover"``, the prior returned (``nonfinite`` names the kind). A non-finite x or P given
+    always raises.
     """
     x = np.asarray(x, dtype=float)
     P = np.asarray(P, dtype=float)
     z = np.asarray(z, dtype=float)
     n_z = z.shape[0]
     w = sigma_weights(x.shape[0], settings)
-    R = np.asarray(R, dtype=float)
-    cand = np.isfinite(z)
+    R = _noise_matrix(R, n_z, "R")
+    fin = np.isfinite(z)
+    cand = fin.copy()
     if mask is not None:
-        cand &= np.asarray(mask, dtype=bool)
+        mask = np.asarray(mask, dtype=bool)
+        cand &= mask
     full = bool(cand.all())
-    if not full and not cand.any():
-        nan_S = np.full((n_z, n_z), np.nan)
-        return UpdateResult(x, P, np.full(n_z, np.nan), nan_S, math.nan, 0, False, cand, 0)
+    kinds: tuple[str, ...] = ()
+    if not full:
+        if not (fin.all() if mask is None else fin[mask].all()):
+            kinds = ("z",)
+        if not cand.any():
+            nan_S = np.full((n_z, n_z), np.nan)
+            return UpdateResult(x, P, np.full(n_z, np.nan), nan_S, math.nan, 0, False, cand, 0, kinds)
 
     Zs = np.asarray(h(sigmas, params), dtype=float)
     if full:
-        zc, Rc = z, R
+        Zc, zc, Rc = Zs, z, R
     else:
-        Zs = Zs[:, cand]
+        Zc = Zs[:, cand]
         zc = z[cand]
         Rc = R[np.ix_(cand, cand)]
-    zp = w.Wm @ Zs
-    dZ = Zs - zp
+    if not _finite(Zc):
+        return _update_rejected("hx", x, P, sigmas, n_z, 0, kinds, settings, _bad_rows(Zc))
+    if z_mean_fn is None and residual_z is None:
+        zp = w.Wm @ Zc
+        dZ = Zc - zp
+        nu = zc - zp
+    else:  # hooks see all n_z gauges: fixed column indices (an angle gauge) stay valid under masking
+        zp = w.Wm @ Zs if z_mean_fn is None else np.asarray(z_mean_fn(Zs, w.Wm), dtype=float)
+        rz = np.subtract if residual_z is None else residual_z
+        dZ = np.asarray(rz(Zs, zp), dtype=float)
+        nu = np.asarray(rz(z, zp), dtype=float)
+        if not full:
+            dZ, nu = dZ[:, cand], nu[cand]
     WdZ = w.Wc[:, None] * dZ
     S = dZ.T @ WdZ + Rc
-    dX = wrap_residual(sigmas - x, w.ang, w.per)
+    if not _finite(S):
+        return _update_rejected("S", x, P, sigmas, n_z, 0, kinds, settings)
+    if residual_x is None:
+        dX = wrap_residual(sigmas - x, w.ang, w.per)
+    else:
+        dX = np.asarray(residual_x(sigmas, x), dtype=float)
     Pxz = dX.T @ WdZ
-    nu = zc - zp
     L, nf = _chol(S, settings.eig_floor)
     tri = nf == 0
 
@@ -443,7 +653,7 @@ def update(
         if not keep.all():
             used[np.flatnonzero(cand)[~keep]] = False
             if not keep.any():
-                return UpdateResult(x, P, innov, S_full, math.nan, 0, True, used, nf)
+                return UpdateResult(x, P, innov, S_full, math.nan, 0, True, used, nf, kinds)
             S = S[np.ix_(keep, keep)]
             Pxz = Pxz[:, keep]
             nu = nu[keep]
@@ -455,15 +665,20 @@ def update(
     nis = float(nu @ Sinv_nu)
     m = nu.shape[0]
     if settings.gate != "off" and nis > nis_threshold(settings.gate_probability, m):
-        return UpdateResult(x, P, innov, S_full, nis, m, True, np.zeros(n_z, dtype=bool), nf)
+        return UpdateResult(x, P, innov, S_full, nis, m, True, np.zeros(n_z, dtype=bool), nf, kinds)
 
     Kt = _solve(L, tri, Pxz.T)  # S K^T = Pxz^T
     K = Kt.T
-    xn = wrap_residual(x + K @ nu, w.ang, w.per)
+    if state_add is None:
+        xn = wrap_residual(x + K @ nu, w.ang, w.per)
+    else:
+        xn = np.asarray(state_add(x, K @ nu), dtype=float)
     Pn = P - K @ (S @ Kt)  # filterpy: P - K S K^T
     if settings.symmetrize:
         Pn = _sym(Pn)
-    return UpdateResult(xn, Pn, innov, S_full, nis, m, False, used, nf)
+    if not (_finite(xn) and _finite(Pn)):
+        return _update_rejected("posterior", x, P, sigmas, n_z, nf, kinds, settings, "", innov, S_full)
+    return UpdateResult(xn, Pn, innov, S_full, nis, m, False, used, nf, kinds)
 
 
 def _solve(L: np.ndarray, tri: bool, b: np.ndarray) -> np.ndarray:
@@ -481,31 +696,91 @@ class UKF:
 
     A thin stateful wrapper of :func:`predict` and :func:`update` (see the module docstring for the
     equations). ``h(sigmas (n_sigma, n_x), params) -> (n_sigma, n_z)``; ``fx(sigmas, dt, params)`` or None
-    for a random walk. Counters: ``n_sqrt_fallback`` (Cholesky failures replaced by the clipped square
-    root), ``n_gated`` (samples rejected by the NIS gate), ``n_steps``.
+    for a random walk. Q and R: (n, n) matrices or scalars meaning Q·I, R·I. Counters: ``n_sqrt_fallback``
+    (Cholesky failures replaced by the clipped square root), ``n_gated`` (samples rejected by the NIS gate),
+    ``n_steps``, ``n_nonfinite`` (dict kind -> count over :data:`NONFINITE_KINDS`).
+
+    ``on_nonfinite`` (``"raise"`` / ``"recover"``; None: ``settings.on_nonfinite``, default ``"raise"``) decides
+    what a non-finite value does (module docstring). Under ``"recover"`` the filter also survives a
+    non-finite x or P (set from outside): it restores a copy of its last finite (x, P). Each kind is logged
+    once per filter; raised errors are counted too. The hooks ``x_mean_fn``, ``z_mean_fn``, ``residual_x``,
+    ``residual_z`` and ``state_add`` are filterpy's (module docstring).
     """
 
-    def __init__(self, x0, P0, h, Q, R, fx=None, dt=1.0, settings: UKFSettings = _DEFAULT):
+    def __init__(self, x0, P0, h, Q, R, fx=None, dt=1.0, settings: UKFSettings = _DEFAULT, *,
+                 on_nonfinite: str | None = None, x_mean_fn: Callable | None = None,
+                 z_mean_fn: Callable | None = None, residual_x: Callable | None = None,
+                 residual_z: Callable | None = None, state_add: Callable | None = None):
+        if on_nonfinite is not None:
+            settings = replace(settings, on_nonfinite=on_nonfinite)
         self.x = np.array(x0, dtype=float)
         self.P = np.array(P0, dtype=float)
+        n = self.x.shape[0]
+        if self.P.shape != (n, n):
+            raise ValueError(f"P0 must have shape ({n}, {n}), got {self.P.shape}")
+        if not (_finite(self.x) and _finite(self.P)):
+            raise NonFiniteError("P", "UKF: x0 or P0 is not finite")
         self.h, self.fx = h, fx
-        self.Q = np.array(Q, dtype=float)
+        self.Q = np.array(_noise_matrix(Q, n, "Q"))
         self.R = np.array(R, dtype=float)
+        if not (self.R.ndim == 0 or (self.R.ndim == 2 and self.R.shape[0] == self.R.shape[1])):
+            raise ValueError(f"R must be a scalar (meaning R·I) or a square matrix, got shape {self.R.shape}")
+        if not (_finite(self.Q) and _finite(self.R)):
+            raise ValueError("UKF: Q and R must be finite")
         self.dt = float(dt)
         self.settings = settings
+        self.x_mean_fn, self.z_mean_fn = x_mean_fn, z_mean_fn
+        self.residual_x, self.residual_z, self.state_add = residual_x, residual_z, state_add
         self.sigmas: np.ndarray | None = None
         self.x_prior = self.x.copy()
         self.P_prior = self.P.copy()
         self.n_sqrt_fallback = 0
         self.n_gated = 0
         self.n_steps = 0
+        self.n_nonfinite: dict[str, int] = dict.fromkeys(NONFINITE_KINDS, 0)
+        self._logged: set[str] = set()
+        self._x_ok, self._P_ok = self.x.copy(), self.P.copy()  # last finite state (copies: f.P[i, j] = ...)
         self.last: UpdateResult | None = None
-        sigma_weights(self.x.shape[0], settings)  # validate angle indices early
+        sigma_weights(n, settings)  # validate angle indices early
+
+    def _count(self, kind: str, recovered: bool) -> None:
+        self.n_nonfinite[kind] += 1
+        if recovered and kind not in self._logged:
+            self._logged.add(kind)
+            _log.log(logging.INFO if kind == "z" else logging.WARNING,
+                     "UKF after %d updates: %s (counted in n_nonfinite[%r]; logged once)", self.n_steps,
+                     _RECOVERY[kind], kind)
+
+    def _guarded(self, step: Callable):
+        """Run ``step()``; under "recover" a non-finite x/P restores the last finite state and runs it again."""
+        try:
+            return step()
+        except NonFiniteError as e:
+            recover = e.kind == "P" and self.settings.on_nonfinite == "recover"
+            self._count(e.kind, recover)
+            if not recover:
+                raise
+        self.x, self.P = self._x_ok.copy(), self._P_ok.copy()
+        self.sigmas = None
+        try:
+            return step()
+        except NonFiniteError as e:
+            self._count(e.kind, False)
+            raise
 
     def predict(self, params=None, dt=None) -> PredictResult:
-        r = predict(self.x, self.P, self.fx, self.Q, self.dt if dt is None else dt, params, settings=self.settings)
+        dt = self.dt if dt is None else dt
+
+        def step():
+            return predict(self.x, self.P, self.fx, self.Q, dt, params, settings=self.settings,
+                           x_mean_fn=self.x_mean_fn, residual_x=self.residual_x)
+
+        r = self._guarded(step)
+        for k in r.nonfinite:
+            self._count(k, True)
         self.x, self.P, self.sigmas = r.x, r.P, r.sigmas
         self.x_prior, self.P_prior = r.x, r.P
+        self._x_ok, self._P_ok = r.x.copy(), r.P.copy()
         self.n_sqrt_fallback += r.n_sqrt_fallback
         return r
 
@@ -513,11 +788,20 @@ class UKF:
         """Update with sample z. A second update without a predict in between (another sensor group of the
         same instant) regenerates the sigma points from the current (x, P); filterpy would reuse the prior's
         points, centred on the old mean."""
-        if self.sigmas is None:
-            self.sigmas, nf = sigma_points(self.x, self.P, self.settings)
-            self.n_sqrt_fallback += nf
-        r = update(self.x, self.P, self.sigmas, z, self.h, self.R, mask, params, settings=self.settings)
+
+        def step():
+            if self.sigmas is None:
+                self.sigmas, nf = sigma_points(self.x, self.P, self.settings)
+                self.n_sqrt_fallback += nf
+            return update(self.x, self.P, self.sigmas, z, self.h, self.R, mask, params, settings=self.settings,
+                          z_mean_fn=self.z_mean_fn, residual_z=self.residual_z, residual_x=self.residual_x,
+                          state_add=self.state_add)
+
+        r = self._guarded(step)
+        for k in r.nonfinite:
+            self._count(k, True)
         self.x, self.P = r.x, r.P
+        self._x_ok, self._P_ok = r.x.copy(), r.P.copy()
         self.n_sqrt_fallback += r.n_sqrt_fallback
         self.n_gated += int(r.gated)
         self.n_steps += 1
@@ -553,6 +837,9 @@ class FilterRun(NamedTuple):
     gated: np.ndarray
     #: Total Cholesky fallbacks during the run.
     n_sqrt_fallback: int
+    #: Non-finite values met per kind (:data:`NONFINITE_KINDS`), each a recovered step (``"z"``: a sample
+    #: with non-finite entries); None for :func:`run_filterpy` (filterpy does not check).
+    n_nonfinite: dict | None = None
 
 
 def _per_step(seq, K):
@@ -581,26 +868,50 @@ def run_ukf(
     params: Sequence | None = None,
     masks=None,
     settings: UKFSettings = _DEFAULT,
+    x_mean_fn: Callable | None = None,
+    z_mean_fn: Callable | None = None,
+    residual_x: Callable | None = None,
+    residual_z: Callable | None = None,
+    state_add: Callable | None = None,
 ) -> FilterRun:
     """Run predict/update over ``zs`` (K, n_z) starting from (x0, P0) one step before the first sample.
 
     ``params[k]`` is passed to ``fx`` and ``h`` at sample k; ``dt`` is a scalar or (K,) [s]; ``masks`` is
-    None or (K, n_z) bool.
+    None or (K, n_z) bool. Q, R: matrices or scalars (Q·I, R·I). Hooks as filterpy's (module docstring).
+    Non-finite values follow ``settings.on_nonfinite`` (a raised :class:`NonFiniteError` names the sample);
+    recovered ones are counted in ``n_nonfinite`` and each kind is logged once per run.
     """
     zs = np.asarray(zs, dtype=float)
     K, n_z = zs.shape
     x, P = np.array(x0, dtype=float), np.array(P0, dtype=float)
     n = x.shape[0]
+    if not (_finite(x) and _finite(P)):
+        raise NonFiniteError("P", "run_ukf: x0 or P0 is not finite")
+    Q, R = _noise_matrix(Q, n, "Q"), _noise_matrix(R, n_z, "R")
+    if not (_finite(Q) and _finite(R)):
+        raise ValueError("run_ukf: Q and R must be finite")
     ps, dts = _per_step(params, K), _dts(dt, K)
     out = _alloc(K, n, n_z)
     nfall = 0
+    counts = dict.fromkeys(NONFINITE_KINDS, 0)
+    hp = dict(x_mean_fn=x_mean_fn, residual_x=residual_x)
+    hu = dict(z_mean_fn=z_mean_fn, residual_z=residual_z, residual_x=residual_x, state_add=state_add)
     for k in range(K):
-        pr = predict(x, P, fx, Q, dts[k], ps[k], settings=settings)
-        ur = update(pr.x, pr.P, pr.sigmas, zs[k], h, R, None if masks is None else masks[k], ps[k], settings=settings)
+        try:
+            pr = predict(x, P, fx, Q, dts[k], ps[k], settings=settings, **hp)
+            ur = update(pr.x, pr.P, pr.sigmas, zs[k], h, R, None if masks is None else masks[k], ps[k],
+                        settings=settings, **hu)
+        except NonFiniteError as e:
+            raise NonFiniteError(e.kind, f"run_ukf, sample {k}: {e}") from None
         x, P = ur.x, ur.P
         nfall += pr.n_sqrt_fallback + ur.n_sqrt_fallback
+        for kind in pr.nonfinite + ur.nonfinite:
+            if not counts[kind]:
+                _log.log(logging.INFO if kind == "z" else logging.WARNING,
+                         "run_ukf, sample %d: %s (counted in n_nonfinite[%r]; logged once)", k, _RECOVERY[kind], kind)
+            counts[kind] += 1
         _store(out, k, pr.x, pr.P, x, P, ur.innovation, ur.nis, ur.m, ur.gated)
-    return FilterRun(*out, nfall)
+    return FilterRun(*out, nfall, counts)
 
 
 def _alloc(K, n, n_z):
@@ -634,6 +945,11 @@ def run_filterpy(
     params: Sequence | None = None,
     masks=None,
     settings: UKFSettings = _DEFAULT,
+    x_mean_fn: Callable | None = None,
+    z_mean_fn: Callable | None = None,
+    residual_x: Callable | None = None,
+    residual_z: Callable | None = None,
+    state_add: Callable | None = None,
 ) -> FilterRun:
     """Reference run with ``filterpy.kalman.UnscentedKalmanFilter`` and the same settings.
 
@@ -643,7 +959,10 @@ def run_filterpy(
     A masked or non-finite gauge is handled with a reduced z, an ``hx`` returning only the used gauges and
     the matching block of R for that step; a sample with no usable gauge calls ``update(None)``.
     Angles use filterpy's hooks: ``x_mean_fn`` (circular mean), ``residual_x`` (wrapped), ``state_add``
-    (add, then wrap); sigma points are not wrapped (``subtract`` left at ``np.subtract``). Gating and the
+    (add, then wrap); sigma points are not wrapped (``subtract`` left at ``np.subtract``). Hooks given here
+    are passed to filterpy instead (the same functions as for :func:`run_ukf`); on a step with a reduced z,
+    ``z_mean_fn`` and ``residual_z`` are called on full-width vectors (NaN for the dropped gauges), as
+    :func:`run_ukf` calls them. Scalar Q and R are given to filterpy as Q·I and R·I. Gating and the
     covariance safeguards have no filterpy counterpart: ``settings.gate`` must be ``"off"``.
     """
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
@@ -661,13 +980,21 @@ def run_filterpy(
         kw["x_mean_fn"] = lambda sig, Wm: weighted_mean(np.asarray(sig), Wm, ang, per)
         kw["residual_x"] = lambda a, b: wrap_residual(np.subtract(a, b), ang, per)
         kw["state_add"] = lambda a, b: wrap_residual(np.add(a, b), ang, per)
+    for name, fn in (("x_mean_fn", x_mean_fn), ("residual_x", residual_x), ("state_add", state_add)):
+        if fn is not None:
+            kw[name] = fn
+    if z_mean_fn is not None:
+        kw["z_mean_fn"] = z_mean_fn
+    if residual_z is not None:
+        kw["residual_z"] = residual_z
     points = MerweScaledSigmaPoints(n, settings.alpha, settings.beta, settings.kappa)
     f_id = lambda s, dt_: s  # noqa: E731
     ukf = UnscentedKalmanFilter(n, n_z, float(np.ravel(dt)[0]), hx=None, fx=f_id, points=points, **kw)
+    z_mean_full, residual_z_full = ukf.z_mean, ukf.residual_z
     ukf.x = x0.copy()
     ukf.P = np.array(P0, dtype=float)
-    Q = np.asarray(Q, dtype=float)
-    R = np.asarray(R, dtype=float)
+    Q = _noise_matrix(Q, n, "Q")
+    R = _noise_matrix(R, n_z, "R")
     ps, dts = _per_step(params, K), _dts(dt, K)
     out = _alloc(K, n, n_z)
     for k in range(K):
@@ -682,15 +1009,32 @@ def run_filterpy(
             cand &= np.asarray(masks[k], dtype=bool)
         innov = np.full(n_z, np.nan)
         nis = math.nan
+        ukf.z_mean, ukf.residual_z = z_mean_full, residual_z_full
         if not cand.any():
             ukf.update(None)
         elif cand.all():
             ukf.update(z, R=R, hx=lambda s, p=p: hx(s, p))
         else:
             idx = np.flatnonzero(cand)
+            ukf.z_mean, ukf.residual_z = _reduced_z_hooks(z_mean_fn, residual_z, idx, n_z, residual_z_full)
             ukf.update(z[idx], R=R[np.ix_(idx, idx)], hx=lambda s, p=p, idx=idx: np.asarray(hx(s, p))[idx])
         if cand.any():
             innov[cand] = ukf.y
             nis = float(ukf.y @ ukf.SI @ ukf.y)
         _store(out, k, xp, Pp, ukf.x, ukf.P, innov, nis, int(cand.sum()), False)
     return FilterRun(*out, 0)
+
+
+def _reduced_z_hooks(z_mean_fn, residual_z, idx, n_z, plain):
+    """filterpy's z hooks for a step with only gauges ``idx``: embed the reduced vectors into full width
+    (NaN elsewhere), call the user's hook, keep ``idx`` (so that hooks see the same columns as in run_ukf)."""
+
+    def emb(a):
+        a = np.asarray(a, dtype=float)
+        e = np.full(a.shape[:-1] + (n_z,), np.nan)
+        e[..., idx] = a
+        return e
+
+    zm = None if z_mean_fn is None else (lambda sig, Wm: np.asarray(z_mean_fn(emb(sig), Wm))[..., idx])
+    rz = plain if residual_z is None else (lambda a, b: np.asarray(residual_z(emb(a), emb(b)))[..., idx])
+    return zm, rz
