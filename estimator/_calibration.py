@@ -32,6 +32,13 @@ best dψ and preload, for dψ and the preload from the objective's curvature on 
 the residual rms over the noise (never below 1). They are conditional (the correlations between the
 gain, dψ and the preload are not propagated), so they understate the uncertainty somewhat. The filter
 should carry them (``sigma0_position``), not the mounting tolerance.
+
+Every value of a :class:`GaugeCalibration` is checked when it is built (the Python constructor, the TOML
+reader, the fit itself): a number where a number is expected (never a string, bool or array coerced),
+finite, one per gauge, and within the bounds of what the fit assumes (``GAIN_RANGE``, ``DZ_LIMIT`` 2 mm,
+``DPSI_LIMIT`` 0.1 rad, ``INTERFERENCE_LIMIT`` 20 µm, σ >= 0): a hand-edited or damaged calibration must
+not replay (``interference_m = 1.0`` gave Fx RMSE 2e8 N). :class:`CalibrationPrior` refuses priors whose
+search would end outside those bounds.
 """
 
 from __future__ import annotations
@@ -43,12 +50,15 @@ from typing import Callable
 
 import numpy as np
 
-from flexbearing.model import (BallSet, Bearing, RingModel, StrainModel, ball_set, bearing_hash, check_recorded_bearing,
-                               solve_flexible)
+from flexbearing.model import (BallSet, Bearing, ConfigError, RingModel, StrainModel, ball_set, bearing_hash,
+                               check_recorded_bearing, solve_flexible)
+
+from ._table import is_integer, is_number, show_value
 
 log = logging.getLogger("flexbearing.calibrate")
 
-__all__ = ["CalibrationPrior", "GaugeCalibration", "CalibrationData", "fit_calibration"]
+__all__ = ["CalibrationPrior", "GaugeCalibration", "CalibrationData", "CalibrationValueError", "fit_calibration",
+           "GAIN_RANGE", "DZ_LIMIT", "DPSI_LIMIT", "INTERFERENCE_LIMIT", "RESIDUAL_LIMIT"]
 
 
 @dataclass(frozen=True)
@@ -67,6 +77,52 @@ class CalibrationPrior:
     interference_range: float = 10e-6
     #: Grid points of each of the two stages of the interference search (odd, >= 3).
     interference_points: int = 5
+
+    def __post_init__(self):
+        for name in ("gain", "dz", "circumferential", "circumferential_range", "interference_range"):
+            v = getattr(self, name)
+            if not is_number(v) or not math.isfinite(v) or v < 0 or (v == 0 and name != "interference_range"):
+                raise ValueError(f"calibration prior: {name}: expected a finite number > 0, got {show_value(v)}")
+        if not is_integer(self.interference_points) or self.interference_points < 3:
+            raise ValueError(f"calibration prior: interference_points: expected an integer >= 3, got "
+                             f"{show_value(self.interference_points)}")
+        # the fit's own reach must stay within what GaugeCalibration accepts: a prior σ within the bounds,
+        # and the interference search (its second stage ends at most a quarter of the range beyond it)
+        if self.dz > DZ_LIMIT or self.gain > GAIN_RANGE[1] - 1:
+            raise ValueError(f"calibration prior: dz {self.dz:g} m, gain {self.gain:g}: a prior σ beyond the "
+                             f"calibration's bounds (±{DZ_LIMIT:g} m, gain in {GAIN_RANGE})")
+        if 1.25 * self.interference_range > INTERFERENCE_LIMIT:
+            raise ValueError(f"calibration prior: interference_range {self.interference_range:g} m: the search "
+                             f"would reach beyond the calibration's bound ±{INTERFERENCE_LIMIT:g} m")
+
+
+# Bounds of the calibrated values (checked by GaugeCalibration, so a hand-edited or damaged calibration file
+# is refused when read instead of replaying with nonsense: interference_m = 1.0 gave Fx RMSE 2e8 N). They
+# come from what the fit assumes (CalibrationPrior) and what the model it feeds can represent:
+
+#: Gain [-]: the fit's prior is 1 ± 5 %; a gauge reading half or 1.5 times the FE prediction is a wiring
+#: or gauge-factor error, not a calibration.
+GAIN_RANGE = (0.5, 1.5)
+#: |dz| [m]: 4σ of the fit's 0.5 mm axial prior (4 × the ±0.5 mm mounting tolerance), twice the ±1 mm over
+#: which the first-order axial shift holds (its FE derivative is a central difference over ±1 mm).
+DZ_LIMIT = 4 * CalibrationPrior.dz
+#: |dψ| [rad]: the same 2 mm of arc at a 20 mm gauge radius (10σ of the 0.5 mm circumferential prior at the
+#: HBU3's 52 mm); the fit itself searches only ±1.5 mm of arc (±0.029 rad on the HBU3). Far below π.
+DPSI_LIMIT = 0.1
+#: |interference| [m]: twice the fit's ±10 µm preload search range (the search ends within 1.25 times it;
+#: the simulator draws ±5 µm, the HBU3's own axial interference is 30 µm).
+INTERFERENCE_LIMIT = 2 * CalibrationPrior.interference_range
+#: Residual rms [m/m]: 1 % strain is beyond the elastic range of any bearing steel (a unit mix-up).
+RESIDUAL_LIMIT = 1e-2
+
+
+class CalibrationValueError(ConfigError):
+    """A calibration value of the wrong type or outside its bound; ``field`` is the attribute
+    (:meth:`GaugeCalibration.from_dict` names the TOML key with it). One line."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
 
 
 @dataclass(frozen=True)
@@ -128,34 +184,76 @@ class GaugeCalibration:
     bearing: str = ""
     bearing_hash: str = ""
 
+    #: Per-gauge arrays: (unit, bound of |value| or (lo, hi), why) checked by ``__post_init__``.
+    _ARRAYS = {
+        "gain": ("", GAIN_RANGE, "the fit's prior is 1 ± 5 %"),
+        "dz": ("m", DZ_LIMIT, "4σ of the fit's 0.5 mm axial prior; the first-order shift holds within ±1 mm"),
+        "dpsi": ("rad", DPSI_LIMIT, "2 mm of arc at a 20 mm gauge radius; the fit searches ±1.5 mm of arc"),
+        "sigma_gain": ("", (0.0, 0.5), "a 1σ: >= 0, at most the gain's own range"),
+        "sigma_dz": ("m", (0.0, DZ_LIMIT), "a 1σ: >= 0, at most dz's own bound"),
+        "sigma_dpsi": ("rad", (0.0, DPSI_LIMIT), "a 1σ: >= 0, at most dpsi's own bound"),
+        "residual_rms": ("m/m", (0.0, RESIDUAL_LIMIT), "an rms: >= 0; 1 % strain is a unit mix-up"),
+    }
+    _SCALARS = {
+        "interference": ("m", INTERFERENCE_LIMIT, "twice the fit's ±10 µm preload search range"),
+        "sigma_interference": ("m", (0.0, INTERFERENCE_LIMIT), "a 1σ: >= 0, at most the interference's bound"),
+    }
+
     def __post_init__(self):
-        if isinstance(self.names, str) or not all(isinstance(x, str) for x in self.names):
-            raise ValueError(f"names: expected a list of gauge names, got {self.names!r}")
-        object.__setattr__(self, "names", tuple(self.names))
+        """Every value checked for its type (a string, bool or array where a number is expected is refused,
+        never coerced), finiteness, length (one per gauge) and its bound (module constants ``*_LIMIT``:
+        what the fit assumes); the error (:class:`CalibrationValueError`, a :class:`ValueError`) is one line
+        naming the field, the gauge, the value and the bound."""
+        def fail(name, msg, label=None):
+            raise CalibrationValueError(name, f"{label or name}: {msg}")
+
+        names = self.names
+        if (isinstance(names, str) or not isinstance(names, (list, tuple, np.ndarray)) or len(names) == 0
+                or not all(isinstance(x, str) and x for x in names)):
+            fail("names", f"expected a list of gauge names (non-empty strings), got {show_value(names)}")
+        object.__setattr__(self, "names", tuple(str(x) for x in names))
         n = len(self.names)
-        for name in ("interference", "sigma_interference"):
+
+        def number(name, label, v, unit, b, why):
+            u = f" [{unit}]" if unit else ""
+            if not is_number(v):
+                fail(name, f"expected a number{u}, got {show_value(v)}", label)
+            if not math.isfinite(v):
+                fail(name, f"expected a finite number{u}, got {show_value(v)}", label)
+            if not isinstance(b, tuple):  # |v| <= b
+                ok, text = abs(v) <= b, f"±{b:g}{' ' + unit if unit else ''}"
+            elif b == GAIN_RANGE:  # open
+                ok, text = b[0] < v < b[1], f"({b[0]:g}, {b[1]:g})"
+            else:
+                ok, text = b[0] <= v <= b[1], f"[{b[0]:g}, {b[1]:g}]{' ' + unit if unit else ''}"
+            if not ok:
+                fail(name, f"{show_value(v)}{' ' + unit if unit else ''} is outside {text} ({why})", label)
+            return float(v)
+
+        for name, (unit, b, why) in self._SCALARS.items():
+            object.__setattr__(self, name, number(name, name, getattr(self, name), unit, b, why))
+        for name, (unit, b, why) in self._ARRAYS.items():
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
-                raise ValueError(f"{name}: expected a finite number [m], got {v!r}")
-            object.__setattr__(self, name, float(v))
-        for name in ("bearing", "bearing_hash"):
-            if not isinstance(getattr(self, name), str):
-                raise ValueError(f"{name}: expected a string, got {getattr(self, name)!r}")
+            u = f" [{unit}]" if unit else ""
+            if isinstance(v, np.ndarray) and v.ndim == 1:
+                v = v.tolist()
+            if not isinstance(v, (list, tuple)):
+                fail(name, f"expected {n} finite values{u} (one per gauge), got {show_value(v)}")
+            if len(v) == 0 and name.startswith(("sigma", "residual")):
+                v = [0.0] * n  # not recorded
+            if len(v) != n:
+                fail(name, f"expected {n} finite values{u} (one per gauge), got {len(v)}: {show_value(v)}")
+            out = np.array([number(name, f"{name}[{g}] (gauge {self.names[g]})", x, unit, b, why)
+                            for g, x in enumerate(v)], float)
+            object.__setattr__(self, name, out)
         for name in ("n_samples", "shapes"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
-                raise ValueError(f"{name}: expected an integer >= 0, got {v!r}")
+            if not is_integer(v) or v < 0:
+                fail(name, f"expected an integer >= 0, got {show_value(v)}")
             object.__setattr__(self, name, int(v))
-        for name in ("gain", "dz", "dpsi", "sigma_gain", "sigma_dz", "sigma_dpsi", "residual_rms"):
-            v = np.asarray(getattr(self, name), float)
-            if name.startswith(("sigma", "residual")) and v.size == 0:
-                v = np.zeros(n)
-            if v.shape != (n,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"{name}: expected {n} finite values (one per gauge), got "
-                                 f"{v.tolist() if v.size < 20 else v.shape}")
-            object.__setattr__(self, name, v)
-        if not np.all(self.gain > 0.5) or not np.all(self.gain < 1.5):
-            raise ValueError(f"gain: values outside (0.5, 1.5): {self.gain.tolist()}")
+        for name in ("bearing", "bearing_hash"):
+            if not isinstance(getattr(self, name), str):
+                fail(name, f"expected a string, got {show_value(getattr(self, name))}")
 
     @property
     def position_sigma(self) -> float:
@@ -194,6 +292,10 @@ class GaugeCalibration:
 
     @classmethod
     def from_dict(cls, d: dict, where: str = "[calibration]") -> "GaugeCalibration":
+        """From the TOML table (keys with units: ``dz_m``, ...); unknown or missing keys and every value
+        check of the constructor are one-line errors starting with ``where`` and naming the key."""
+        if not isinstance(d, dict):
+            raise ConfigError(f"{where}: expected a table, got {show_value(d)}")
         keys = {"names": "names", "gain": "gain", "dz_m": "dz", "dpsi_rad": "dpsi", "interference_m": "interference",
                 "sigma_gain": "sigma_gain", "sigma_dz_m": "sigma_dz", "sigma_dpsi_rad": "sigma_dpsi",
                 "sigma_interference_m": "sigma_interference", "residual_rms": "residual_rms",
@@ -207,8 +309,11 @@ class GaugeCalibration:
         kw = {keys[k]: v for k, v in d.items()}
         try:
             return cls(**kw)
+        except CalibrationValueError as e:  # name the TOML key (dz_m) where it differs from the field (dz)
+            key = next((k for k, f in keys.items() if f == e.field), e.field)
+            raise CalibrationValueError(e.field, f"{where} {e}" if key == e.field else f"{where} {key}: {e}") from None
         except (ValueError, TypeError) as e:
-            raise ValueError(f"{where} {e}") from None
+            raise ConfigError(f"{where} {' '.join(str(e).split())}") from None
 
 
 def _element_loads(balls: BallSet, ring: RingModel, F, cage):
@@ -295,6 +400,9 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
     """
     if strain.G_rz is None or strain.G_rz_dz is None:
         raise ValueError("calibration needs a direction-resolved strain model with its axial derivative")
+    if not (is_number(gauge_radius) and gauge_radius > 0 and prior.circumferential_range / gauge_radius <= DPSI_LIMIT):
+        raise ValueError(f"calibration: the circumferential search ±{prior.circumferential_range:g} m at the gauge "
+                         f"radius {show_value(gauge_radius)} m exceeds the calibration's bound ±{DPSI_LIMIT:g} rad")
     n_g = strain.n_gauges
     z_all = np.asarray(data.strain, float)
     if z_all.shape[1] != n_g:
@@ -363,6 +471,11 @@ def fit_calibration(data: CalibrationData, strain: StrainModel, ring: RingModel,
     if edge.any():
         log.warning("calibration: circumferential shifts of %s at the edge of the search range ±%.3g m",
                     ", ".join(np.array(names)[edge]), prior.circumferential_range)
-    return GaugeCalibration(names, gain, dz, dpsi, float(di), sg, sdz, sdp, float(sig_di), rms, int(ok.sum()),
-                            shapes=int(getattr(ring, "M", 0) or 0), bearing=bearing.name,
-                            bearing_hash=bearing_hash(bearing))
+    try:
+        return GaugeCalibration(names, gain, dz, dpsi, float(di), sg, sdz, sdp, float(sig_di), rms, int(ok.sum()),
+                                shapes=int(getattr(ring, "M", 0) or 0), bearing=bearing.name,
+                                bearing_hash=bearing_hash(bearing))
+    except CalibrationValueError as e:  # a fit outside what it assumes: say so rather than write it
+        raise CalibrationValueError(e.field, f"calibration: the fit gives {e}: outside what the fit assumes; "
+                                             f"check the gauges' mounting, the known loads and the strain units"
+                                    ) from None

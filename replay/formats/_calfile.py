@@ -50,7 +50,8 @@ def write_calibration(cal: GaugeCalibration, path, provenance: dict | None = Non
 
 
 def read_calibration(path) -> GaugeCalibration:
-    """The ``[calibration]`` table of a TOML file (``flexbearing calibrate --out``)."""
+    """The ``[calibration]`` table of a TOML file (``flexbearing calibrate --out``), its values checked
+    (:func:`calibration_from_table`)."""
     from ._config import ConfigError, read_toml
 
     d = read_toml(path)
@@ -63,10 +64,15 @@ def read_calibration(path) -> GaugeCalibration:
 
 
 def calibration_from_table(table: dict, path) -> GaugeCalibration:
-    """A ``[calibration]`` table read from the TOML file ``path``; errors name the file and the key."""
+    """A ``[calibration]`` table read from the TOML file ``path``. Every value is checked here, at read
+    time, before any filter is built (:class:`GaugeCalibration`: type, finiteness, one per gauge, and the
+    bounds of what the fit assumes, e.g. ``|dz_m| <= 2 mm``, ``|interference_m| <= 20 µm``): a
+    :class:`ConfigError` of one line naming the file, ``[calibration]``, the key, the gauge, the value and
+    the bound (the CLI prints it and exits 2)."""
     from ._config import ConfigError
 
     try:
         return GaugeCalibration.from_dict(table, where=f"{path}: [calibration]")
     except (ValueError, TypeError) as e:
-        raise ConfigError(str(e) if str(path) in str(e) else f"{path}: [calibration]: {e}") from None
+        msg = " ".join(str(e).split())
+        raise ConfigError(msg if str(path) in msg else f"{path}: [calibration]: {msg}") from None
