@@ -16,6 +16,8 @@ attribute)). The command line is :func:`flexbearing.replay.cli.main`.
 * FE results and ring models on disk: :func:`load_fe_results`, :func:`load_ring_model`,
   :func:`default_ring_model`, ...; the built-in FE studies: :func:`ring_study`, :func:`reference_study`,
   :func:`default_truth_models`, :func:`estimator_strain_model`.
+* Sensor health and input protection (docs/robustness.md): :func:`check_health` -> :class:`HealthReport`,
+  :class:`GaugeMonitor`, :class:`UnusableLogError`; :func:`check_paths`, :class:`OutputPathError`.
 * Simulator (docs/simulator.md): :func:`simulate`, :data:`SCENARIOS`, :class:`SimSettings`, ...
 * Estimation (the API behind ``flexbearing.estimate``): :func:`estimate` -> :class:`Estimate`,
   :func:`estimate_blocks` -> :class:`EstimateStream`, :func:`calibrate_bearing`.
@@ -47,6 +49,11 @@ _EXPORTS: dict[str, tuple[str, str]] = {
             "DEFAULT_SATURATION_STRAIN", "LogError", "NotMcapError", "TruncatedLogError", "CorruptLogError",
             "CrcMismatchError", "MissingTopicError", "SchemaError", "GaugeCountError", "TimestampError"),
     "STRAIN_LOG_METADATA_NAME": (".formats._log", "METADATA_NAME"),
+    "STRAIN_UNITS": (".formats._log", "STRAIN_UNITS"),
+    # sensor health; input protection
+    **_same(".formats._health", "check_health", "HealthReport", "GaugeMonitor", "StrainSpeed", "UnusableLogError",
+            "ball_pass_line"),
+    **_same(".formats._paths", "check_paths", "OutputPathError"),
     "STRAIN_LOG_PROTO_PACKAGE": (".formats._proto", "PACKAGE"),
     "STRAIN_LOG_MESSAGES": (".formats._proto", "MESSAGE_CLASSES"),
     "STRAIN_LOG_JSON_SCHEMA": (".formats._proto", "STRAIN_JSON_SCHEMA"),
@@ -83,7 +90,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     **_same(".pipeline._replay", "ReplayConfig", "load_replay_config", "build_ukf", "default_strain_model",
             "file_sha256", "MODEL_ERROR_LOADS"),
     **_same(".pipeline._pipeline", "replay", "estimate", "estimate_blocks", "resolve_inputs", "Estimate",
-            "EstimateStream"),
+            "EstimateStream", "EmptyRunError"),
     **_same(".views._compare", "compare", "CompareError", "Comparison", "RunSpec", "run_specs", "pool_accuracy",
             "mhe_available", "rrd_available"),
     "ACCURACY_LOAD_NAMES": (".pipeline._accuracy", "LOAD_NAMES"),

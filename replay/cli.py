@@ -2,13 +2,17 @@
 
 Each sub-command lives in its own module and registers itself through ``add_subcommand(subparsers)``;
 its handler returns the process exit code. Errors the user can fix (bad files, bad arguments) print one
-line on stderr and exit with code 2; a load the bearing cannot carry exits with code 3.
+line on stderr and exit with code 2 (also a full disk, a read-only folder, a missing permission); a load the
+bearing cannot carry exits with code 3; an interrupted run exits with 130, a closed output pipe (``| head``) quietly
+with 141; anything else is an internal bug and keeps its traceback (exit 1). docs/robustness.md is the contract.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
+import os
 import sys
 
 from flexbearing import __version__
@@ -46,10 +50,37 @@ def main(argv: list[str] | None = None) -> int:
         stream=sys.stderr,
     )
     try:
-        return int(args.handler(args) or 0)
+        code = int(args.handler(args) or 0)
+        sys.stdout.flush()  # a reader that closed the pipe is found here, not at interpreter exit
+        return code
+    except BrokenPipeError:
+        # ``flexbearing ... | head``: the reader has what it wanted; stop quietly as Unix tools do (128 + SIGPIPE)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except KeyboardInterrupt:
+        print(f"flexbearing {args.command}: interrupted (no output was completed; partial files removed)",
+              file=sys.stderr)
+        return 130
     except (ConfigError, FileNotFoundError, ValueError) as e:
-        print(f"flexbearing {args.command}: error: {e}", file=sys.stderr)
+        _error(args.command, e)
         return 2
+    except OSError as e:
+        if e.errno not in _USER_ERRNO:
+            raise
+        _error(args.command, f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}")
+        return 2
+
+
+#: OS errors a user causes and fixes (a full disk, a read-only or missing folder, a permission): one line, exit 2.
+_USER_ERRNO = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOENT, errno.ENOTDIR,
+               errno.EISDIR, errno.EEXIST, errno.ENAMETOOLONG, errno.EMFILE, errno.EFBIG}
+
+
+def _error(command: str, e) -> None:
+    """The one line on stderr: ``flexbearing CMD: error: ...`` (a multi-line message is joined)."""
+    text = " ".join(str(e).split())
+    print(f"flexbearing {command}: error: {text}", file=sys.stderr)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -45,6 +45,11 @@ def run(args) -> int:
         raise ValueError(f"--out {out}: the calibration file must end in .toml")
     if not out.parent.exists():
         raise FileNotFoundError(f"--out {out}: directory {out.parent} does not exist")
+    from ..formats._paths import check_paths
+
+    check_paths([("FILE", f) for f in args.files] + [("--config", args.config),
+                                                     ("--bearing", getattr(args, "bearing", None))],
+                [("--out", out)])
     if args.skip is not None and not (math.isfinite(args.skip) and args.skip >= 0):
         raise ValueError(f"--skip must be >= 0 s, got {args.skip}")
     cfg = with_bearing(load_replay_config(args.config), args)

@@ -9,6 +9,7 @@ log, and with ``--rrd`` one Rerun recording per log with the runs side by side.
 from __future__ import annotations
 
 import argparse
+import math
 import json
 from pathlib import Path
 
@@ -57,6 +58,13 @@ def run(args) -> int:
     rrd = None
     if args.rrd:
         rrd = [out / f"{s}.rrd" for s in _unique_stems([Path(f) for f in args.files])]
+    from ..formats._paths import check_paths
+
+    check_paths([("FILE", f) for f in args.files] + [("--config", args.config), ("--calibration", args.calibration),
+                                                     ("--bearing", args.bearing)],
+                [("--rrd", p) for p in (rrd or ())], [("--out", out)])
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
     ib = None if args.bearing is None else instrumented(args)
     res = compare(args.files, estimators=est, shapes=args.shapes, config=args.config, duration=args.duration,
                   out_dir=out, plots=not args.no_plots, rrd=rrd, jobs=args.jobs, bearing=ib,

@@ -197,7 +197,10 @@ def run(args) -> int:
     from ._cli_compare import json_default
     from ..views._compare import compare, mhe_available, prepare, rrd_available
 
+    from ..formats._paths import check_paths
+
     base = Path(args.out) if args.out else output_base()
+    check_paths([("--bearing", args.bearing)], [], [("--out", base)])
     base.mkdir(parents=True, exist_ok=True)
     ib = None
     if args.bearing is not None:

@@ -28,6 +28,9 @@ def run(args) -> int:
 
     if (args.entity is None) != (args.csv is None):
         raise ValueError("--entity and --csv go together: --entity PATH --csv FILE")
+    from ..formats._paths import check_paths
+
+    check_paths([("FILE", args.file)], [("--csv", args.csv)])
     rec = read_recording(args.file)
     if args.entity is not None:
         n = write_entity_csv(rec, args.entity, args.csv)

@@ -86,6 +86,7 @@ def run(args) -> int:
     from .. import _progress
     from ..formats._estimates import CsvEstimateWriter, EstimateWriter
     from ..formats._log import open_log
+    from ..formats._paths import check_paths
     from ..pipeline._pipeline import check_log, replay
     from flexbearing.model import bearing_hash
 
@@ -96,9 +97,15 @@ def run(args) -> int:
         raise FileNotFoundError(f"{path}: no such file")
     if args.rrd is not None and not (math.isfinite(args.rrd_fps) and args.rrd_fps > 0):
         raise ValueError(f"--rrd-fps must be a positive frame rate [Hz], got {args.rrd_fps}")
-    for opt, out in (("--out", args.out), ("--csv", args.csv), ("--rrd", args.rrd)):
-        if out is not None and Path(out).resolve() == path.resolve():
-            raise ValueError(f"{opt} {out}: is the input log; write the output to another path")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
+    both = args.estimator == "both"
+    labels = ("ukf", "mhe") if both else (args.estimator,)
+    check_paths([("FILE", path), ("--config", args.config), ("--calibration", args.calibration),
+                 ("--bearing", getattr(args, "bearing", None))],
+                [(opt + (f" ({lab})" if both and opt != "--rrd" else ""), _per_run(out, lab, both and opt != "--rrd"))
+                 for opt, out in (("--out", args.out), ("--csv", args.csv), ("--rrd", args.rrd))
+                 for lab in (labels if opt != "--rrd" else labels[:1])])
     cfg = load_replay_config(args.config, args.shapes, args.calibration)
     if args.recover or args.allow_other_bearing:
         from dataclasses import replace
@@ -110,8 +117,6 @@ def run(args) -> int:
     ukf = build_ukf(cfg)
     with open_log(path, recover=cfg.recover) as lg:
         t0_ns = lg.info().time_origin_ns or 0
-    both = args.estimator == "both"
-    labels = ("ukf", "mhe") if both else (args.estimator,)
     sha = file_sha256(path)
     results = []
     rec = None

@@ -17,6 +17,9 @@ from ._bearing_arg import add_bearing_argument, instrumented
 
 
 def _fe(args) -> int:
+    from ..formats._paths import check_paths
+
+    check_paths([("--bearing", getattr(args, "bearing", None))], [("--out", args.out)])
     from ..simulator import _truth
 
     ib = instrumented(args)
@@ -56,6 +59,11 @@ def _fe(args) -> int:
 
 
 def _fit(args) -> int:
+    from ..formats._paths import check_paths
+
+    out = Path(args.out)
+    check_paths([("FE.npz", args.fe), ("--bearing", getattr(args, "bearing", None))],
+                [("--out (.npz)", out.with_suffix(".npz")), ("--out (.json)", out.with_suffix(".json"))])
     fe = load_fe_results(args.fe)
     ib = instrumented(args)
     if fe.rows != tuple(r.name for r in ib.bearing.rows):
@@ -95,9 +103,11 @@ def _fit(args) -> int:
 
 
 def _validate(args) -> int:
+    from ..formats._paths import check_paths
     from ..simulator import _truth
     from ..pipeline import _validate
 
+    check_paths([("--bearing", getattr(args, "bearing", None))], [], [("--plots", args.plots)])
     ib = instrumented(args)
     balls = ball_set(ib.bearing)
     ring = _truth.ring_model(ib)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import json
 import sys
 
@@ -45,6 +46,11 @@ def run(args) -> int:
         raise ValueError("--out FILE.mcap is required")
     if args.scenario not in SCENARIOS:
         raise ValueError(f"--scenario: unknown {args.scenario!r}; use one of {', '.join(SCENARIOS)}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ValueError(f"--duration must be a positive number of seconds, got {args.duration}")
+    from ..formats._paths import check_paths
+
+    check_paths([("--bearing", getattr(args, "bearing", None))], [("--out", args.out)])
     from ..simulator._truth import default_truth_models
 
     ib = instrumented(args)

@@ -35,6 +35,7 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
                       help="read a truncated/unfinished or damaged file as far as possible")
     info.add_argument("--validate-crcs", action="store_true",
                       help="check every chunk CRC (detects flipped bytes)")
+    add_bearing_argument(info)
     info.set_defaults(handler=cmd_log_info)
 
     export = sub.add_parser(
@@ -76,9 +77,12 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
 
 
 def cmd_log_import(args) -> int:
+    from ..formats._paths import check_paths
     from ..formats._import import import_log, read_channel_map
 
     cmap = read_channel_map(args.map) if args.map else None
+    check_paths([("FILE", args.file), ("--map", args.map), ("--bearing", getattr(args, "bearing", None))],
+                [("--out", args.out)])
     rep = import_log(args.file, args.out, instrumented(args), cmap)
     if args.json:
         print(json.dumps(rep.to_dict(), indent=2))
@@ -93,6 +97,9 @@ def cmd_log_import(args) -> int:
 
 def cmd_log_strip(args) -> int:
     from ..formats._log import LogError, StrainLogWriter, open_log
+    from ..formats._paths import check_paths
+
+    check_paths([("FILE", args.file)], [("OUT", args.out)])
 
     try:
         with open_log(args.file) as lg:
@@ -104,7 +111,7 @@ def cmd_log_strip(args) -> int:
                     w.write_shaft(0.0, tb.data["angle_rad"], tb.data["speed_rad_s"], sample_times_s=tb.t)
     except LogError as e:
         print(f"flexbearing log strip-truth: error: {e}", file=sys.stderr)
-        return 1
+        return 2
     print(f"wrote {args.out} without truth topics")
     return 0
 
@@ -135,9 +142,14 @@ def _format_info(d: dict) -> str:
             ax_mm = "?" if ax is None else f"{ax * 1e3:.2f}"
             lines.append(f"              {i:>2}  {az_deg:>12}  {g['row']:>3}  {ax_mm:>9}  "
                          f"{_num(g['gauge_factor'])}")
-    if d["problems"]:
-        lines.append(f"problems ({len(d['problems'])}):")
-        lines.extend(f"  - {p}" for p in d["problems"])
+    h = d.get("health") or {}
+    if h.get("ball_pass_hz") is not None:
+        lines.append(f"ball pass:    {h['ball_pass_hz']:.2f} Hz in the strain (prominence {h['prominence']:.0f}); "
+                     f"shaft {_num(h.get('shaft_speed_rad_s'))} rad/s")
+    issues = list(d["problems"]) + list(h.get("warnings", ()))
+    if issues:
+        lines.append(f"problems ({len(issues)}):")
+        lines.extend(f"  - {p}" for p in issues)
     else:
         lines.append("problems:     none")
     return "\n".join(lines)
@@ -153,18 +165,49 @@ def cmd_log_info(args) -> int:
 
     try:
         d = log_info(args.file, recover=args.recover, validate_crcs=args.validate_crcs)
+        d["health"] = _health(args)
     except LogError as exc:
         if getattr(args, "json", False):
             print(json.dumps({"error": str(exc), "type": type(exc).__name__}))
         print(f"flexbearing log: error: {exc}", file=sys.stderr)
         return 2
+    d["warnings"] = list(d["health"]["warnings"])
     print(json.dumps(d) if args.json else _format_info(d))
     return 0
+
+
+def _health(args) -> dict:
+    """The log's sensor health (replay/formats/_health.py) for ``log info``; the speed check with the bearing of
+    ``--bearing``, or the built-in HBU3 when the log says it is one."""
+    from flexbearing.model import nominal_cage_ratio
+
+    from ..formats._health import UnusableLogError, check_health
+    from ..formats._log import open_log
+
+    with open_log(args.file, recover=args.recover) as lg:
+        ib = None
+        if getattr(args, "bearing", None) is not None:
+            ib = instrumented(args)
+        elif lg.metadata is not None and lg.metadata.bearing == "HBU3":
+            ib = instrumented(args)
+        rows = ib.bearing.rows if ib is not None else ()
+        try:
+            rep = check_health(lg, n_balls=tuple(r.n_balls for r in rows) or None,
+                               cage_ratio=tuple(nominal_cage_ratio(r) for r in rows) or None)
+        except UnusableLogError as e:
+            return {"usable": False, "error": str(e), "warnings": [str(e)]}
+    out = {"usable": True, **rep.to_dict()}
+    if ib is None:
+        out["warnings"].append(f"{args.file}: shaft speed not checked against the strain: give --bearing FILE")
+    return out
 
 
 def cmd_log_export(args) -> int:
     """Handler of ``log export``."""
     from ..formats._log import LogError, export_topic_csv
+    from ..formats._paths import check_paths
+
+    check_paths([("FILE", args.file)], [("--csv", args.csv)])
 
     try:
         rows = export_topic_csv(args.file, args.topic, args.csv, recover=args.recover)

@@ -73,6 +73,35 @@ def _gather(path: Path, config, ukf, stride: int, skip_s: float | None, progress
     return out.pop("t"), out.pop("F"), out, res
 
 
+#: Least share of the calibration samples in which each gauge must be usable [-].
+MIN_GAUGE_SHARE = 0.2
+#: Least peak-to-peak of the applied forces [N] (or moments [N m]) over the calibration samples: the gains, the
+#: gauge places and the preload are told apart only by how the strain changes with the load.
+MIN_FORCE_RANGE_N = 500.0
+MIN_MOMENT_RANGE_NM = 50.0
+
+
+def _check_fit_data(data, paths, ukf) -> None:
+    """Refuse data that would give a meaningless fit: a gauge masked in most samples (stuck, dead) or loads that
+    hardly vary (a constant load cannot separate a gauge's gain from its place and the preload)."""
+    where = ", ".join(str(p) for p in paths)
+    share = data.valid.mean(axis=0)
+    bad = np.flatnonzero(share < MIN_GAUGE_SHARE)
+    if bad.size:
+        names = ukf.measurement.strain.layout.names if hasattr(ukf.measurement.strain.layout, "names") else None
+        what = ", ".join(f"gauge {g}" + (f" ({names[g]})" if names else "") + f" usable in {100 * share[g]:.0f} %"
+                         for g in bad)
+        raise ValueError(f"{where}: {what} of the calibration samples (see the replay's warnings: stuck, dead or "
+                         f"saturated): its gain and place cannot be fitted; repair the gauge and record again")
+    F = data.loads
+    fr = float(np.max(np.ptp(F[:, :3], axis=0)))
+    mr = float(np.max(np.ptp(F[:, 3:], axis=0)))
+    if fr < MIN_FORCE_RANGE_N and mr < MIN_MOMENT_RANGE_NM:
+        raise ValueError(f"{where}: /truth/loads: the applied loads hardly vary (forces within {fr:.3g} N, moments "
+                         f"within {mr:.3g} N m): a calibration needs a load program of several levels and directions "
+                         f"(docs/calibration.md)")
+
+
 def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = None,
               prior: CalibrationPrior = CalibrationPrior(), progress=None) -> tuple[GaugeCalibration, dict]:
     """Calibration of ``config``'s bearing (default the built-in HBU3) from the logs ``paths``; returns it and
@@ -120,6 +149,7 @@ def calibrate(paths, config=None, *, stride: int = 4, skip_s: float | None = Non
                            np.concatenate([p[2]["strain"] for p in parts]),
                            np.concatenate([p[2]["valid"] for p in parts]), np.concatenate([p[0] for p in parts]),
                            np.concatenate([p[3] for p in parts]))
+    _check_fit_data(data, paths, ukf)
     t1 = time.perf_counter()
     ib = config.instrumented
     radius = ib.ring.outer_radius

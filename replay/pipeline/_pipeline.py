@@ -38,16 +38,22 @@ from flexbearing.estimator import (BearingMHE, BearingTracker, BearingUKF, Gauge
 
 from ._accuracy import LoadAccuracy, TruthStream, nees
 from ..formats._estimates import EstimateChunk, csv_header
-from ..formats._log import open_log
+from ..formats._health import GaugeMonitor, StrainSpeed, check_health
+from ..formats._log import LogError, open_log
 from ._replay import ReplayConfig, build_ukf, described_bearing, load_replay_config, with_calibration
 
 _log = logging.getLogger("flexbearing.replay.pipeline")
 
-__all__ = ["Estimate", "EstimateStream", "estimate", "estimate_blocks", "replay", "resolve_inputs"]
+__all__ = ["EmptyRunError", "Estimate", "EstimateStream", "estimate", "estimate_blocks", "replay", "resolve_inputs"]
 
 ESTIMATORS = ("ukf", "mhe")
 _LOAD_KEYS = ("fx", "fy", "fz", "mx", "my")
 _DISP_KEYS = ("dx", "dy", "dz", "gx", "gy")
+
+
+class EmptyRunError(LogError):
+    """A run that would estimate nothing (a log shorter than the acquisition, ``t_end`` before it): an error, never
+    an empty output."""
 
 
 def _diag_sd(P: np.ndarray) -> np.ndarray:
@@ -157,6 +163,8 @@ class EstimateStream:
         self.accuracy: LoadAccuracy | None = None
         #: Recoveries and problems of the run, one line each.
         self.warnings: list[str] = []
+        #: The log's sensor health (:class:`~flexbearing.replay.formats._health.HealthReport`), once opened.
+        self.health = None
         self._summary: dict | None = None
         self._started = False
 
@@ -200,11 +208,30 @@ class EstimateStream:
             truth_l = _truth_stream(lg, "/truth/loads", _LOAD_KEYS) if has_truth else None
             truth_d = (_truth_stream(lg, "/truth/displacement", _DISP_KEYS)
                        if has_truth and "/truth/displacement" in topics else None)
+            rows = ukf.measurement.balls.bearing.rows
+            health = self.health = check_health(lg, n_balls=tuple(r.n_balls for r in rows),
+                                                cage_ratio=tuple(float(v) for v in ukf.rho))
+            for w in health.warnings:
+                _log.warning("%s", w)
+                self.warnings.append(w)
+            names = [g.name for g in meta.gauges]
+            monitor = GaugeMonitor(ukf.n_gauges, meta.sample_rate_hz, health.flat_gauges, str(path),
+                                   lambda g: f"gauge {g}" + (f" ({names[g]})" if g < len(names) else ""))
+            strain_speed = (StrainSpeed(health, meta.sample_rate_hz, rows[0].n_balls, float(ukf.rho[0]),
+                                        usable=~np.isin(np.arange(ukf.n_gauges),
+                                                        health.flat_gauges + health.dead_gauges))
+                            if health.track_speed_from_strain else None)
             tracker = BearingTracker(ukf, period, source=str(path))
             score = _Score(ukf.n_gauges)
             total_s = getattr(info, "duration_s", None)
             for blk in lg.iter_blocks(t_end=self.t_end):
-                speed = np.where(blk.shaft_valid, blk.shaft_speed, np.nan)
+                stuck = monitor.mask(blk.t, blk.strain, blk.valid)
+                if stuck.any():
+                    blk = blk._replace(valid=blk.valid & ~stuck)
+                if strain_speed is not None:
+                    speed = strain_speed.push(blk.strain, blk.valid, blk.gap_before_s > 0)
+                else:
+                    speed = np.where(blk.shaft_valid, blk.shaft_speed, np.nan)
                 tf = time.perf_counter()
                 try:
                     tracked = tracker.push(blk.t, blk.strain, blk.valid, speed, blk.gap_before_s)
@@ -234,11 +261,19 @@ class EstimateStream:
                 if self.progress is not None and total_s:
                     self.progress(float(blk.t[-1] - tracker.t_first), float(total_s))
             tracker.finish()
-        self.warnings += tracker.warnings
+        self.warnings += monitor.warnings + tracker.warnings
+        if strain_speed is not None and strain_speed.evaluations and not strain_speed.clear:
+            self.warnings.append(f"{path}: /strain: the ball-pass line was never clear again after the first "
+                                 f"window: the cage was tracked at {strain_speed.speed:.4g} rad/s throughout")
         self.accuracy = score.acc if has_truth else None
         wall = time.perf_counter() - t_wall
         st = tracker.stats
         n = score.n_samples
+        if n == 0:
+            raise EmptyRunError(path, (f"nothing estimated: {st.unestimated_samples} samples, all taken by the "
+                                       f"acquisition, which needs {cfg.acquire_s:g} s of strain"
+                                       if st.unestimated_samples else "nothing estimated: no strain samples")
+                                + (f" before t_end = {self.t_end:g} s" if self.t_end is not None else ""), "/strain")
         dur = n * period
         c = UKFCounters(*(int(v) for v in ukf.counters - c0))
         self._summary = {
@@ -254,6 +289,7 @@ class EstimateStream:
             "lost_restarts": st.lost_restarts, "unestimated_samples": st.unestimated_samples,
             "n_sqrt_fallback": c.sqrt_fallbacks, "n_unconverged": c.unconverged, "maneuvers": c.maneuver_samples,
             "ambiguity_checks": c.ambiguity_checks, "ambiguity_switches": c.ambiguity_switches,
+            "health": {**health.to_dict(), "stuck_samples": monitor.masked.tolist()},
             "config": config.ukf.to_dict(),
             "calibration": config.calibration_source or None,
             "model_error_loads": list(config.model_error_loads),
