@@ -97,10 +97,13 @@ def solve_rigid(balls: BallSet, loads, cage_angle=0.0, check: bool = True, **kwa
     """Displacement δ_D of the rigid model (eqs. 1–12) that carries ``loads`` (..., 5) [N, N m].
 
     Keyword arguments go to :func:`solve` (``free``, ``x0``, ``rtol``, ...);
-    ``free`` defaults to :func:`default_free`. With ``check`` (default) a problem that does not converge
+    ``free`` defaults to :func:`default_free`; without ``x0`` the Newton solve starts from the rigid clearance
+    geometry (``geometry=balls``), so that a bearing with clearance finds its equilibrium. With ``check`` (default) a problem that does not converge
     raises :class:`EquilibriumError`; otherwise inspect ``Solution.converged``.
     """
     kwargs.setdefault("free", default_free(balls, loads))
+    if kwargs.get("x0") is None:
+        kwargs.setdefault("geometry", (balls, cage_angle))  # a bearing with clearance starts past its dead zone
 
     def evaluate(d):
         st, K = ball_state(balls, d, cage_angle, stiffness=True)

@@ -18,6 +18,7 @@ centre, i.e. the two inner-ring halves are clamped together). A negative interfe
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, replace
 from typing import Any, Mapping
 
@@ -30,6 +31,141 @@ class ConfigError(ValueError):
     """A bearing description is invalid; the message names the source and the key."""
 
 
+class _RowError(ConfigError):
+    """A row value out of range: ``key`` and ``detail`` apart, so that the caller can prefix its own place
+    (``B.toml: rows[0]`` for a file, ``row 'outboard'`` for the Python API)."""
+
+    def __init__(self, key: str, detail: str, where: str = ""):
+        super().__init__(f"{where}.{key}: {detail}" if where else f"{key}: {detail}")
+        self.key, self.detail = key, detail
+
+
+def _is_real(v) -> bool:
+    """A real number that is not a bool (``True`` is an int in Python; a bool where a number is expected is a
+    mistake, not 1)."""
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
+
+
+def _finite(key: str, v) -> float:
+    """``v`` as a float if it is a finite real number, else a :class:`_RowError` (no coercion of strings)."""
+    if not _is_real(v) or not math.isfinite(v):
+        raise _RowError(key, f"must be a finite number (got {v!r})")
+    return float(v)
+
+
+def _check_material(m: "Material") -> None:
+    """E > 0 and 0 < ν < 0.5: ν = 0.5 is incompressible (Hertz's 1 − ν² terms stay finite, but no bearing
+    steel or ceramic is near it) and ν ≤ 0 is not a bearing material."""
+    E = _finite("E", m.E)
+    nu = _finite("nu", m.nu)
+    if not E > 0:
+        raise _RowError("E", f"Young's modulus must be > 0 Pa (got {m.E!r})")
+    if not 0.0 < nu < 0.5:
+        raise _RowError("nu", f"Poisson's ratio must satisfy 0 < nu < 0.5 (got {m.nu!r})")
+
+
+def max_balls(pitch_diameter: float, ball_diameter: float) -> int:
+    """The most balls of diameter D that fit on the pitch circle d_m: the largest Z with the chord between
+    neighbouring ball centres d_m sin(π/Z) > D (strict: touching balls are a full-complement limit the cage
+    cannot hold). 0 when not even three fit."""
+    if not (pitch_diameter > ball_diameter > 0):
+        return 0
+    z = int(math.floor(math.pi / math.asin(ball_diameter / pitch_diameter)))
+    while z >= 3 and not pitch_diameter * math.sin(math.pi / z) > ball_diameter:
+        z -= 1
+    return z if z >= 3 else 0
+
+
+def _check_fit(n_balls: int, ball_diameter: float, pitch_diameter: float) -> None:
+    """The balls must fit on the pitch circle: Z·D < π·d_m, strictly with the chord d_m sin(π/Z) > D."""
+    if not pitch_diameter > ball_diameter:
+        raise _RowError("pitch_diameter", f"pitch diameter {pitch_diameter!r} m must exceed the ball diameter "
+                        f"{ball_diameter!r} m")
+    if not pitch_diameter * math.sin(math.pi / n_balls) > ball_diameter:
+        raise _RowError("n_balls", f"{n_balls} balls of D = {ball_diameter:.6g} m do not fit on the pitch circle "
+                        f"d_m = {pitch_diameter:.6g} m: must satisfy d_m·sin(π/Z) > D (Z·D < π·d_m); "
+                        f"at most {max_balls(pitch_diameter, ball_diameter)} fit")
+
+
+def _check_row(r: "Row") -> None:
+    """Plausibility of one row in the groove-centre form (raises :class:`_RowError`).
+
+    Types first (a string or bool is refused, not coerced), then the bounds: D > 0, r_i, r_o > D/2
+    (conformity > 0.5, eq. 3 needs A > 0), R_i0, R_o0 > 0, groove edges in (0°, 90°], a free contact angle
+    |α0| < 90° (eq. 5: R_i0 > R_o0, the inner groove centre outside the outer one along the contact line),
+    a groove-centre distance below 2A (an overlap larger than A is no mounted bearing), and balls that fit.
+    """
+    if not isinstance(r.name, str) or not r.name:
+        raise _RowError("name", f"must be a non-empty string (got {r.name!r})")
+    if not (_is_int(r.n_balls) and r.n_balls >= 3):
+        raise _RowError("n_balls", f"must be an integer >= 3 (got {r.n_balls!r})")
+    for key in ("ball_diameter", "inner_groove_radius", "outer_groove_radius", "inner_groove_center_radius",
+                "outer_groove_center_radius", "inner_groove_center_z", "outer_groove_center_z", "ball_phase",
+                "inner_groove_edge", "outer_groove_edge"):
+        _finite(key, getattr(r, key))
+    D = r.ball_diameter
+    for key in ("ball_diameter", "inner_groove_center_radius", "outer_groove_center_radius"):
+        v = getattr(r, key)
+        if not v > 0:
+            raise _RowError(key, f"must be a positive length in metres (got {v!r})")
+    for key in ("inner_groove_radius", "outer_groove_radius"):
+        v = getattr(r, key)
+        if v <= D / 2:
+            raise _RowError(key, f"groove radius {v!r} m is not larger than the ball radius {D / 2!r} m "
+                            f"(conformity must be > 0.5)")
+    for key in ("inner_groove_edge", "outer_groove_edge"):
+        v = getattr(r, key)
+        if not 0 < v <= math.pi / 2:
+            raise _RowError(key, f"must be in (0, 90] degrees (got {math.degrees(v)!r} deg)")
+    dr = r.inner_groove_center_radius - r.outer_groove_center_radius
+    dz = r.inner_groove_center_z - r.outer_groove_center_z
+    if not dr > 0:
+        raise _RowError("inner_groove_center_radius", (
+            f"R_i0 = {r.inner_groove_center_radius!r} m with R_o0 = {r.outer_groove_center_radius!r} m gives the "
+            f"free contact angle atan2(Z_i0 - Z_o0, R_i0 - R_o0) = {math.degrees(math.atan2(dz, dr)):.6g}°: "
+            f"must satisfy |angle| < 90° (R_i0 > R_o0)"))
+    gap = math.hypot(dr, dz)
+    if not gap < 2 * r.A:
+        raise _RowError("outer_groove_center_radius", (
+            f"groove centres {gap:.6g} m apart, an overlap of {gap - r.A:.6g} m beyond first contact at "
+            f"A = r_i + r_o - D = {r.A:.6g} m: must be < 2A (check the groove-centre keys)"))
+    _check_fit(r.n_balls, D, r.pitch_diameter)
+
+
+def _check_catalogue(n_balls, D, dm, fi, fo, alpha_deg, pd, angle_key="contact_angle_deg") -> None:
+    """Plausibility of the catalogue values of a row (raises :class:`_RowError` with the catalogue keys).
+
+    |α0| < 90° (signed), f_i, f_o > 0.5, D, d_m > 0, balls that fit, and a diametral clearance with
+    |P_d| < D and |P_d| < 2A, A = (f_i + f_o − 1) D: at P_d = 2A the free contact angle of a deep-groove row
+    under axial load, cos α_f = 1 − P_d / (2A), reaches 90°; P_d = −2A (interference) puts the groove centres
+    2A apart. P_d < 0 is a radial interference (Table 1's HBU3 is P_d = −4.02 µm in this form).
+    """
+    if not (_is_int(n_balls) and n_balls >= 3):
+        raise _RowError("n_balls", f"must be an integer >= 3 (got {n_balls!r})")
+    for key, v in (("ball_diameter", D), ("pitch_diameter", dm), ("inner_conformity", fi),
+                   ("outer_conformity", fo), (angle_key, alpha_deg), ("diametral_clearance", pd)):
+        _finite(key, v)
+    for key, v in (("ball_diameter", D), ("pitch_diameter", dm)):
+        if not v > 0:
+            raise _RowError(key, f"must be a positive length in metres (got {v!r})")
+    for key, v in (("inner_conformity", fi), ("outer_conformity", fo)):
+        if not v > 0.5:
+            raise _RowError(key, f"conformity r/D must be > 0.5 (got {v!r})")
+    if not abs(alpha_deg) < 90.0:
+        raise _RowError(angle_key, f"must satisfy |angle| < 90° (got {alpha_deg!r}°)")
+    A = (fi + fo - 1.0) * D
+    bound = min(2 * A, D)
+    if not abs(pd) < bound:
+        raise _RowError("diametral_clearance", (
+            f"must satisfy |P_d| < min(2(f_i + f_o - 1)·D, D) = {bound:.6g} m (got {pd!r} m; "
+            f"< 0 is a radial interference)"))
+    _check_fit(n_balls, D, dm)
+
+
 @dataclass(frozen=True)
 class Material:
     """Linear elastic material of one bearing body."""
@@ -38,6 +174,12 @@ class Material:
     E: float = 206e9
     #: Poisson's ratio ν [-].
     nu: float = 0.3
+
+    def __post_init__(self):
+        try:
+            _check_material(self)
+        except _RowError as e:
+            raise _RowError(e.key, e.detail, "material") from None
 
 
 @dataclass(frozen=True)
@@ -70,6 +212,13 @@ class Row:
     inner_groove_edge: float = math.radians(80.0)
     #: Angle of the outer groove edge (shoulder) from the radial direction, on the loaded side [rad].
     outer_groove_edge: float = math.radians(80.0)
+
+    def __post_init__(self):
+        # The Python API is protected as the TOML form is: an impossible row cannot be built.
+        try:
+            _check_row(self)
+        except _RowError as e:
+            raise _RowError(e.key, e.detail, f"row {self.name!r}") from None
 
     @property
     def A(self) -> float:
@@ -167,8 +316,16 @@ def row_from_catalogue(
         P_i = ball + (r_i − D/2) n,   P_o = ball + (D/2 − r_o) n   ⇒   |P_i − P_o| = A
 
     and the diametral clearance reduces the groove-centre distance to ``A − P_d/2`` by moving the outer
-    groove centre outward along n (P_d < 0 is a radial interference).
+    groove centre outward along n (P_d < 0 is a radial interference). Impossible values (|α0| ≥ 90°,
+    f ≤ 0.5, |P_d| ≥ min(2A, D), balls that do not fit, …) are a :class:`ConfigError` (``_check_catalogue``).
     """
+    try:
+        _finite("contact_angle", contact_angle)
+        _check_catalogue(n_balls, ball_diameter, pitch_diameter, inner_conformity, outer_conformity,
+                         math.degrees(contact_angle), diametral_clearance, "contact_angle")
+        _finite("z", z)
+    except _RowError as e:
+        raise _RowError(e.key, e.detail, f"row {name!r}") from None
     D = ball_diameter
     r_i, r_o = inner_conformity * D, outer_conformity * D
     ca, sa = math.cos(contact_angle), math.sin(contact_angle)
@@ -177,7 +334,7 @@ def row_from_catalogue(
     Ro, Zo = rb + (D / 2 - r_o) * ca, z + (D / 2 - r_o) * sa
     Ro += diametral_clearance / 2.0 * ca
     Zo += diametral_clearance / 2.0 * sa
-    return Row(name, int(n_balls), D, r_i, r_o, Ri, Ro, Zi, Zo, ball_phase, **edges)
+    return Row(name, n_balls, D, r_i, r_o, Ri, Ro, Zi, Zo, ball_phase, **edges)
 
 
 def hbu3() -> Bearing:
@@ -205,54 +362,51 @@ def hbu3() -> Bearing:
 # --------------------------------------------------------------------------------------------------
 
 def validate(b: Bearing, source: str = "bearing") -> None:
-    """Raise :class:`ConfigError` naming the offending key if ``b`` is not a usable bearing."""
-    if not b.rows:
-        raise ConfigError(f"{source}: rows: at least one row is required")
+    """Raise :class:`ConfigError` naming the offending key if ``b`` is not a usable bearing.
+
+    Rows and materials check themselves on construction (``Row.__post_init__``, ``Material.__post_init__``);
+    they are checked again here so that the message names their place (``rows[i]``, ``materials.…``).
+    """
+    if not isinstance(b.name, str):
+        raise ConfigError(f"{source}: name: must be a string (got {b.name!r})")
+    if not isinstance(b.rows, tuple) or not b.rows:
+        raise ConfigError(f"{source}: rows: at least one row is required (a tuple of Row)")
     for key, mat in (("materials.inner_ring", b.inner_material),
                      ("materials.outer_ring", b.outer_material), ("materials.ball", b.ball_material)):
-        if not (mat.E > 0 and math.isfinite(mat.E)):
-            raise ConfigError(f"{source}: {key}.E: Young's modulus must be > 0 Pa (got {mat.E})")
-        if not -1.0 < mat.nu < 0.5:
-            raise ConfigError(f"{source}: {key}.nu: Poisson's ratio must be in (-1, 0.5) (got {mat.nu})")
+        if not isinstance(mat, Material):
+            raise ConfigError(f"{source}: {key}: must be a Material (got {mat!r})")
+        try:
+            _check_material(mat)
+        except _RowError as e:
+            raise ConfigError(f"{source}: {key}.{e.key}: {e.detail}") from None
     if b.hertz not in ("exact", "hamrock-brewe"):
         raise ConfigError(f"{source}: hertz: must be 'exact' or 'hamrock-brewe' (got {b.hertz!r})")
-    if not b.static_pressure_limit > 0:
-        raise ConfigError(f"{source}: static_pressure_limit: must be > 0 Pa (got {b.static_pressure_limit})")
+    if not (_is_real(b.static_pressure_limit) and math.isfinite(b.static_pressure_limit)
+            and b.static_pressure_limit > 0):
+        raise ConfigError(f"{source}: static_pressure_limit: must be a finite number > 0 Pa "
+                          f"(got {b.static_pressure_limit!r})")
+    for i, r in enumerate(b.rows):
+        if not isinstance(r, Row):
+            raise ConfigError(f"{source}: rows[{i}]: must be a Row (got {type(r).__name__})")
+        try:
+            _check_row(r)
+        except _RowError as e:
+            raise ConfigError(f"{source}: rows[{i}].{e.key}: {e.detail}") from None
     names = [r.name for r in b.rows]
     if len(set(names)) != len(names):
         raise ConfigError(f"{source}: rows: row names must be unique (got {names})")
+    ai = b.axial_interference
+    if not (_is_real(ai) and math.isfinite(ai)):
+        raise ConfigError(f"{source}: axial_interference: must be a finite number (got {ai!r})")
+    # The shift per row moves the inner groove centres along the axis; one as large as the groove-centre
+    # distance A turns the row inside out (or, as clearance, lifts it off by more than its whole groove).
+    shift = abs(ai) / len(b.rows)
     for i, r in enumerate(b.rows):
-        where = f"{source}: rows[{i}]"
-        if not (isinstance(r.n_balls, int) and r.n_balls >= 3):
-            raise ConfigError(f"{where}.n_balls: must be an integer >= 3 (got {r.n_balls!r})")
-        for key in ("ball_diameter", "inner_groove_radius", "outer_groove_radius",
-                    "inner_groove_center_radius", "outer_groove_center_radius"):
-            v = getattr(r, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"{where}.{key}: must be a positive length in metres (got {v!r})")
-        for key in ("inner_groove_center_z", "outer_groove_center_z", "ball_phase"):
-            v = getattr(r, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise ConfigError(f"{where}.{key}: must be a finite number (got {v!r})")
-        for key in ("inner_groove_radius", "outer_groove_radius"):
-            v = getattr(r, key)
-            if v <= r.ball_diameter / 2:
-                raise ConfigError(
-                    f"{where}.{key}: groove radius {v} m is not larger than the ball radius "
-                    f"{r.ball_diameter / 2} m (conformity must be > 0.5)")
-        for key in ("inner_groove_edge", "outer_groove_edge"):
-            v = getattr(r, key)
-            if not 0 < v <= math.pi / 2:
-                raise ConfigError(f"{where}.{key}: must be in (0, 90] degrees (got {math.degrees(v)} deg)")
-        if r.pitch_diameter <= r.ball_diameter:
-            raise ConfigError(f"{where}: pitch diameter {r.pitch_diameter} m must exceed the ball diameter")
-        gap = math.hypot(r.inner_groove_center_radius - r.outer_groove_center_radius,
-                         r.inner_groove_center_z - r.outer_groove_center_z)
-        if gap > 2 * r.A + 1e-3 * r.ball_diameter:
+        if not shift < r.A:
             raise ConfigError(
-                f"{where}: groove centres are {gap:.6g} m apart, far beyond first contact at A = "
-                f"{r.A:.6g} m: the row would never carry load (check the groove-centre keys)")
-    if len(b.rows) == 1 and b.axial_interference != 0.0:
+                f"{source}: axial_interference: {ai!r} m ({shift:.6g} m per row) must be smaller in magnitude "
+                f"than n_rows·A = {len(b.rows) * r.A:.6g} m (rows[{i}]: A = r_i + r_o - D = {r.A:.6g} m)")
+    if len(b.rows) == 1 and ai != 0.0:
         r = b.rows[0]
         if r.inner_groove_center_z == r.outer_groove_center_z:
             raise ConfigError(f"{source}: axial_interference: a single deep-groove row has no axial preload direction")
@@ -277,14 +431,17 @@ _CATALOGUE_KEYS = {
 }
 
 
-def _num(d: Mapping[str, Any], key: str, where: str, default=None):
+def _num(d: Mapping[str, Any], key: str, where: str, default=None, top: bool = False):
+    """``d[key]`` as a float: a finite int or float only (a string, bool or list is refused, not coerced).
+    ``where`` is the table's place (``B.toml: rows[0]``), or with ``top`` the file (``B.toml``)."""
+    at = f"{where}: {key}" if top else f"{where}.{key}"
     if key not in d:
         if default is None:
-            raise ConfigError(f"{where}.{key}: missing (units: {_UNITS_DOC})")
+            raise ConfigError(f"{at}: missing (units: {_UNITS_DOC})")
         return default
     v = d[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ConfigError(f"{where}.{key}: must be a finite number (got {v!r})")
+        raise ConfigError(f"{at}: must be a finite number (got {v!r})")
     return float(v)
 
 
@@ -316,7 +473,10 @@ def bearing_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Bearin
         if not isinstance(m, Mapping):
             raise ConfigError(f"{where}: expected a table with E and nu")
         _check_keys(m, {"E", "nu"}, where)
-        materials[key] = Material(_num(m, "E", where, 206e9), _num(m, "nu", where, 0.3))
+        try:
+            materials[key] = Material(_num(m, "E", where, 206e9), _num(m, "nu", where, 0.3))
+        except _RowError as e:
+            raise ConfigError(f"{where}.{e.key}: {e.detail}") from None
     rows_in = data.get("rows")
     if not isinstance(rows_in, list) or not rows_in:
         raise ConfigError(f"{source}: rows: at least one [[rows]] table is required")
@@ -327,9 +487,9 @@ def bearing_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Bearin
             raise ConfigError(f"{where}: expected a table")
         name = r.get("name", f"row{i}")
         if not isinstance(name, str) or not name:
-            raise ConfigError(f"{where}.name: must be a non-empty string")
+            raise ConfigError(f"{where}.name: must be a non-empty string (got {name!r})")
         nb = r.get("n_balls")
-        if isinstance(nb, bool) or not isinstance(nb, int):
+        if not _is_int(nb):
             raise ConfigError(f"{where}.n_balls: must be an integer (got {nb!r})")
         edges = {}
         for k in ("inner_groove_edge", "outer_groove_edge"):
@@ -337,39 +497,42 @@ def bearing_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> Bearin
                 edges[k] = math.radians(_num(r, k + "_deg", where))
         phase = math.radians(_num(r, "ball_phase_deg", where, 0.0))
         catalogue = "pitch_diameter" in r or "inner_conformity" in r or "outer_conformity" in r
-        if catalogue:
-            _check_keys(r, _CATALOGUE_KEYS, where + " (catalogue form)")
-            for k in ("inner_conformity", "outer_conformity"):
-                f = _num(r, k, where)
-                if f <= 0.5:
-                    raise ConfigError(f"{where}.{k}: conformity r/D must be > 0.5 (got {f})")
-            D = _num(r, "ball_diameter", where)
-            dm = _num(r, "pitch_diameter", where)
-            for k, v in (("ball_diameter", D), ("pitch_diameter", dm)):
-                if v <= 0:
-                    raise ConfigError(f"{where}.{k}: must be a positive length in metres (got {v})")
-            row = row_from_catalogue(
-                name, nb, D, dm, _num(r, "inner_conformity", where), _num(r, "outer_conformity", where),
-                math.radians(_num(r, "contact_angle_deg", where, 0.0)),
-                _num(r, "diametral_clearance", where, 0.0), _num(r, "z", where, 0.0), phase, **edges)
-        else:
-            _check_keys(r, _GROOVE_KEYS, where)
-            vals = {k: _num(r, k, where) for k in (
-                "ball_diameter", "inner_groove_radius", "outer_groove_radius",
-                "inner_groove_center_radius", "outer_groove_center_radius",
-                "inner_groove_center_z", "outer_groove_center_z")}
-            row = Row(name, nb, ball_phase=phase, **vals, **edges)
+        try:
+            if catalogue:
+                _check_keys(r, _CATALOGUE_KEYS, where + " (catalogue form)")
+                D, dm, fi, fo = (_num(r, k, where) for k in (
+                    "ball_diameter", "pitch_diameter", "inner_conformity", "outer_conformity"))
+                alpha_deg = _num(r, "contact_angle_deg", where, 0.0)
+                pd = _num(r, "diametral_clearance", where, 0.0)
+                _check_catalogue(nb, D, dm, fi, fo, alpha_deg, pd)
+                row = row_from_catalogue(name, nb, D, dm, fi, fo, math.radians(alpha_deg), pd,
+                                         _num(r, "z", where, 0.0), phase, **edges)
+            else:
+                _check_keys(r, _GROOVE_KEYS, where)
+                vals = {k: _num(r, k, where) for k in (
+                    "ball_diameter", "inner_groove_radius", "outer_groove_radius",
+                    "inner_groove_center_radius", "outer_groove_center_radius",
+                    "inner_groove_center_z", "outer_groove_center_z")}
+                row = Row(name, nb, ball_phase=phase, **vals, **edges)
+        except _RowError as e:
+            key = e.key + ("_deg" if e.key in ("ball_phase", "inner_groove_edge", "outer_groove_edge") else "")
+            derived = catalogue and key not in _CATALOGUE_KEYS
+            raise ConfigError(f"{where}.{key}: {e.detail}"
+                              + (" (derived from the catalogue values)" if derived else "")) from None
         rows.append(row)
     hertz = data.get("hertz", "exact")
+    if not isinstance(hertz, str):
+        raise ConfigError(f"{source}: hertz: must be 'exact' or 'hamrock-brewe' (got {hertz!r})")
     name = data.get("name", "bearing")
     if not isinstance(name, str):
-        raise ConfigError(f"{source}: name: must be a string")
+        raise ConfigError(f"{source}: name: must be a string (got {name!r})")
+    interference = _num(data, "axial_interference", source, 0.0, top=True)
+    limit = _num(data, "static_pressure_limit", source, 4.2e9, top=True)
     try:
         b = Bearing(
             name=name, rows=tuple(rows), inner_material=materials["inner_ring"],
             outer_material=materials["outer_ring"], ball_material=materials["ball"],
-            axial_interference=_num(data, "axial_interference", source, 0.0), hertz=hertz,
-            static_pressure_limit=_num(data, "static_pressure_limit", source, 4.2e9),
+            axial_interference=interference, hertz=hertz, static_pressure_limit=limit,
         )
     except ConfigError as e:  # re-label "bearing: ..." with the source
         raise ConfigError(source + str(e)[len("bearing"):]) from None

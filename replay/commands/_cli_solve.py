@@ -16,6 +16,8 @@ from flexbearing.model import (
     ball_set,
     ball_state,
     capacity,
+    default_free,
+    reference_radius,
     solve_rigid,
 )
 
@@ -65,25 +67,54 @@ def loads_vector(items: list[str]) -> np.ndarray:
     return F
 
 
+#: Tolerance of the rigid solve (docs/model.md): |residual|_scaled <= RTOL |loads|_scaled + ATOL; the flexible
+#: solve accepts 10 times that on its recomputed state (``solve_flexible``).
+RTOL, ATOL = 1e-11, 1e-9
+
+
+def within_tolerance(residual, loads, free, radius: float, factor: float = 1.0) -> bool:
+    """The report's own check of the residual on the free DOFs (forces in N, moments per ``radius``), so that
+    ``converged`` never rests on a flag alone; a non-finite residual never passes."""
+    scale = np.array([1.0, 1.0, 1.0, radius, radius])
+    r = np.where(free, np.asarray(residual, float) / scale, 0.0)
+    norm = float(np.linalg.norm(r))
+    return math.isfinite(norm) and norm <= factor * (RTOL * float(np.linalg.norm(loads / scale)) + ATOL)
+
+
 def solve_report(bearing, loads: np.ndarray, shapes: int = 0, ring=None) -> dict:
     """Solve and collect the result in the JSON schema of docs/cli.md (SI units).
 
     ``shapes`` = M > 0 uses the flexible model (eqs. 9, 13–19) with the ring model ``ring`` truncated
-    to M shape orders; 0 is the rigid model.
+    to M shape orders; 0 is the rigid model. The rigid solve starts from the bearing's clearance geometry
+    (so that a bearing with clearance finds its equilibrium), the flexible one from the rigid solution.
+
+    Honest convergence: the residual ``loads − requested`` is recomputed from the state at the solution
+    and checked against the tolerance here. On the DOFs the reduced DOF set holds at zero (``fixed_dofs``,
+    e.g. the tilts of a single row) the balls may still transmit a load (the moment of an angular-contact
+    row under a radial load): that is the mounting's reaction, reported under ``reactions`` and not part of
+    ``residual``; so ``loads = requested + reactions + residual``.
     """
     balls = ball_set(bearing)
+    free = default_free(balls, loads)
     if shapes:
         from flexbearing.model import solve_flexible
 
-        sol, fs = solve_flexible(balls, ring.truncated(shapes), loads)
+        rigid = solve_rigid(balls, loads, geometry=balls, check=False)  # continuation: rigid, then flexible
+        x0 = rigid.displacement if bool(rigid.converged) else None
+        sol, fs = solve_flexible(balls, ring.truncated(shapes), loads, x0=x0)
         state = fs.state
     else:
-        sol = solve_rigid(balls, loads)
+        sol = solve_rigid(balls, loads, geometry=balls)
         state = ball_state(balls, sol.displacement)
+    diff = state.loads - loads
+    reactions = np.where(free, 0.0, diff)
+    residual = np.where(free, diff, 0.0)
+    converged = bool(sol.converged) and within_tolerance(residual, loads, free, reference_radius(balls),
+                                                         10.0 if shapes else 1.0)
     cap = capacity(balls, state)
     notes = []
-    if not bool(sol.converged):
-        notes.append("no equilibrium found: the Newton solve did not converge")
+    if not converged:
+        notes.append("no equilibrium found: the residual is above the tolerance")
     if cap.max_pressure > bearing.static_pressure_limit:
         notes.append(
             f"maximum contact pressure {cap.max_pressure / 1e9:.2f} GPa exceeds the static limit "
@@ -106,14 +137,16 @@ def solve_report(bearing, loads: np.ndarray, shapes: int = 0, ring=None) -> dict
         "requested": dict(zip(LOAD_NAMES, map(float, loads))),
         "displacement": dict(zip(DISPLACEMENT_NAMES, map(float, sol.displacement))),
         "loads": dict(zip(LOAD_NAMES, map(float, state.loads))),
-        "residual": dict(zip(LOAD_NAMES, map(float, sol.residual))),
+        "residual": dict(zip(LOAD_NAMES, map(float, residual))),
+        "fixed_dofs": [DISPLACEMENT_NAMES[i] for i in np.flatnonzero(~free)],
+        "reactions": {LOAD_NAMES[i]: float(reactions[i]) for i in np.flatnonzero(~free)},
         "rows": rows,
         "max_contact_pressure": float(cap.max_pressure),
         "truncated": bool(cap.truncated.any()),
-        "within_capacity": bool(cap.ok) and bool(sol.converged),
+        "within_capacity": bool(cap.ok) and converged,
         "capacity_notes": notes,
         "iterations": int(sol.iterations),
-        "converged": bool(sol.converged),
+        "converged": converged,
     }
 
 
@@ -130,6 +163,12 @@ def format_report(rep: dict) -> str:
     for n in LOAD_NAMES:
         unit = "N" if n.startswith("F") else "N m"
         out.append(f"{n:6s} {req[n]:12.3f} {L[n]:12.3f} {rep['residual'][n]:11.2e}  {unit}")
+    small = ATOL + RTOL * max(abs(v) for v in req.values())  # round-off of a symmetric case is no reaction
+    react = {n: v for n, v in rep.get("reactions", {}).items() if abs(v) > small}
+    if react:
+        out.append(f"reactions on the fixed DOFs ({', '.join(rep['fixed_dofs'])} held at zero), carried by the "
+                   "mounting: " + ", ".join(f"{n} {v:.3f} {'N' if n.startswith('F') else 'N m'}"
+                                             for n, v in react.items()))
     for row in rep["rows"]:
         out.append("")
         out.append(f"row {row['name']}: ball azimuth [deg], element load Q [N], contact angle [deg]")
@@ -196,7 +235,11 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(rep, indent=2))
     else:
         print(format_report(rep))
-    return 0 if rep["converged"] else 3
+    if not rep["converged"]:  # never a silent non-answer: the report above, then one line and exit 2
+        worst = max(rep["residual"], key=lambda n: abs(rep["residual"][n]))
+        raise ValueError(f"no equilibrium within tolerance: residual {worst} = {rep['residual'][worst]:.3g} "
+                         f"after {rep['iterations']} iterations")
+    return 0
 
 
 def add_subcommand(sub) -> None:
