@@ -154,6 +154,8 @@ def run(args) -> int:
                     b.n = round(done, 2)
                     b.refresh()
                 results.append(_replay_run(replay, path, cfg, label, ukf, callbacks, prog, args.duration))
+                if rec is not None:
+                    rec.add_warnings(label, results[-1].get("warnings"))
         t_close = time.perf_counter()
     if rec is not None:
         tm = rec.timing()

@@ -537,6 +537,8 @@ def _run_log(job: _LogJob, progress: Callable[[int, int, float], None] | None = 
             for ch in stream:
                 timed(ch)
             res = stream.summary
+            if rec is not None:
+                rec.add_warnings(spec.label, res.get("warnings"))
             if progress is not None:
                 progress(job.index, k, 1.0)
             records.append(_record(job, spec, res, timed.seconds) | {"_acc": stream.accuracy})

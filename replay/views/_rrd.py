@@ -168,6 +168,10 @@ def _lighter(rgb, f=0.55):
     return tuple(int(round(c + (255 - c) * f)) for c in rgb)
 
 
+#: The time a warning names ("... at t = 1.234 s", "from t = 0.500 s").
+_WARN_T_RE = re.compile(r"\bt = (-?[0-9.]+(?:e[-+]?[0-9]+)?) s\b")
+
+
 def _tcol(t: np.ndarray):
     import rerun as rr
 
@@ -707,6 +711,26 @@ class RecordingWriter(AtomicWriter):
                              f"gauges, the log {self.n_gauges}")
         self._sinks[label] = s
         return s
+
+    def add_warnings(self, label: str, warnings) -> int:
+        """The run's warnings (sensor health, recoveries: ``summary["warnings"]``) as a text log under
+        ``/warnings/<label>``, each at the time it names (``t = X s``), else at the run's first sample; returns
+        how many were logged."""
+        import rerun as rr
+
+        self._check_open()
+        lines = [str(w) for w in warnings or ()]
+        if not lines:
+            return 0
+        t0 = self._sinks[label].t_first if label in self._sinks and self._sinks[label].t_first is not None else 0.0
+        ts = []
+        for w in lines:
+            m = _WARN_T_RE.search(w)
+            ts.append(float(m.group(1)) if m else t0)
+        order = np.argsort(ts, kind="stable")
+        self._send(f"/warnings/{label}", [_tcol(np.asarray(ts)[order])],
+                   rr.TextLog.columns(text=[lines[i] for i in order], level=["WARN"] * len(lines)))
+        return len(lines)
 
     @property
     def exaggeration(self) -> float | None:

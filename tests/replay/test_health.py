@@ -145,10 +145,14 @@ def _rmse(res):
     return {k: res["accuracy"][k]["rmse"] for k in ("Fx", "Fy", "Fz")}
 
 
-def test_stuck_gauge_replays_masked_within_bound(logs, clean_run):
-    code, res, err = _replay(logs["stuck"])
+def test_stuck_gauge_replays_masked_within_bound(logs, clean_run, tmp_path):
+    from flexbearing.replay import read_recording, recording_summary
+
+    code, res, err = _replay(logs["stuck"], "--rrd", tmp_path / "stuck.rrd")
     assert code == 0
     assert any("gauge 3 (outboard@270) stuck" in w for w in res["warnings"])
+    # and in the recording, as a text log at the time it names
+    assert "/warnings/ukf" in json.dumps(recording_summary(read_recording(tmp_path / "stuck.rrd")), default=str)
     assert res["masked_gauges"]["3"]["invalid_samples"] == res["n_samples"]
     clean = _rmse(clean_run)
     for k, v in _rmse(res).items():
