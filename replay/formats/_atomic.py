@@ -5,20 +5,97 @@ files) is written under a temporary name in the target's folder and renamed onto
 is complete, so a reader, a crash or an exception never sees a partial file and an existing target stays
 untouched until the new one is finished. The temporary file is in the same folder because a rename is
 atomic only within one file system.
+
+A run killed outright (SIGKILL, power loss) cannot remove its temporary file, so the name records who
+wrote it: ``.<name>.<pid>@<host>.<random>.partial``. The next writer of the same target removes the
+partial files of that target whose process is gone (same host, ``os.kill(pid, 0)`` fails) and logs each
+on the ``"flexbearing.replay.atomic"`` logger; a live writer's file, another host's, or another target's
+is left alone.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
+import re
+import socket
 import tempfile
 from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
 
-__all__ = ["AtomicFile", "AtomicWriter", "CommitOnExit", "atomic_write", "file_sha256", "json_default"]
+__all__ = ["AtomicFile", "AtomicWriter", "CommitOnExit", "atomic_write", "file_sha256", "json_default",
+           "partial_prefix", "remove_stale_partials"]
+
+logger = logging.getLogger("flexbearing.replay.atomic")
+
+
+def _host() -> str:
+    """This machine's name as it goes into a partial file's name (only ``[A-Za-z0-9_-]``, at most 32)."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", socket.gethostname() or "host")[:32]
+
+
+def partial_prefix(path: str | os.PathLike, pid: int | None = None) -> str:
+    """The start of the temporary file names of ``path`` written by process ``pid`` (default: this one)."""
+    return f".{Path(path).name}.{os.getpid() if pid is None else int(pid)}@{_host()}."
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this machine (a process of another user counts as alive)."""
+    if pid <= 0:  # 0 and negative numbers address process groups, never a writer
+        return True
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def remove_stale_partials(path: str | os.PathLike) -> list[Path]:
+    """Remove the partial files that killed runs left for the target ``path``; return them.
+
+    Only files named by this module for exactly this target (``.<name>.<pid>@<host>.<random>.partial``
+    with an optional suffix) whose writer ran on this host and no longer exists are removed; each removal
+    is logged as a warning. A folder that cannot be listed is left as it is (the write itself will say
+    what is wrong with it)."""
+    path = Path(path)
+    folder = path.parent
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.(\d+)@([A-Za-z0-9_-]*)\.[A-Za-z0-9_]+\.partial"
+                         rf"(\.[^/]*)?")
+    host = _host()
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for entry in entries:
+        m = pattern.fullmatch(entry.name)
+        if not m or m.group(2) != host:
+            continue
+        pid = int(m.group(1))
+        if _alive(pid):
+            continue
+        try:
+            if not entry.is_file(follow_symlinks=False):
+                continue
+            os.unlink(entry.path)
+        except FileNotFoundError:  # another writer removed it first
+            continue
+        except OSError as exc:
+            logger.warning("%s: cannot remove the partial file of a killed run (pid %d): %s", entry.path,
+                           pid, exc.strerror or exc)
+            continue
+        removed.append(Path(entry.path))
+        logger.warning("%s: removed the partial file of a killed run (pid %d, no longer running)",
+                       entry.path, pid)
+    return removed
 
 
 class CommitOnExit:
@@ -30,7 +107,12 @@ class CommitOnExit:
 
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
-            self.close()
+            try:
+                self.close()
+            except OSError as e:  # a full disk shows at the last flush: name the file it was for
+                if not e.filename and getattr(self, "path", None) is not None:
+                    e.filename = str(self.path)
+                raise
         else:
             self.abort()
 
@@ -59,8 +141,9 @@ def _refuse_inputs(path: Path, inputs: Iterable) -> None:
 
 
 class AtomicFile(CommitOnExit):
-    """A temporary file ``.<name>.<random>.partial`` in the folder of ``path``, renamed onto ``path`` by
-    :meth:`commit`.
+    """A temporary file ``.<name>.<pid>@<host>.<random>.partial`` in the folder of ``path``, renamed onto
+    ``path`` by :meth:`commit`. Opening one first removes the partial files of the same target left by
+    killed runs (:func:`remove_stale_partials`).
 
     ``mode`` ``"w"`` opens it as text (``encoding``, ``newline``, ``buffering`` as for ``open``; UTF-8 by
     default, so the bytes do not depend on the locale), ``"wb"`` as binary, None not at all: the caller
@@ -78,8 +161,9 @@ class AtomicFile(CommitOnExit):
             raise ValueError(f"mode must be 'w', 'wb' or None, got {mode!r}")
         self.path = Path(path)
         _refuse_inputs(self.path, inputs)
+        remove_stale_partials(self.path)
         suffix = ".partial" + (self.path.suffix if mode is None else "")
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=suffix)
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=partial_prefix(self.path), suffix=suffix)
         self.tmp = Path(tmp)
         self.file = None
         self.done = False

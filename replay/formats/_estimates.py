@@ -56,13 +56,17 @@ One header line, then one row per sample, SI units, numbers as ``%.17g`` (exact 
 (one line in the file). ``t_s`` [s], loads [N, N m], displacement [m, rad], cage [rad, rad/s];
 ``nis`` is ``nan`` without an update; ``nis_dof``, ``gated`` and ``failed`` are integers (0/1
 flags); ``masked`` lists the gauges not used in the update, ``;``-joined (``2;5``), empty when all
-were used. Invalid, rejected and bias are MCAP only.
+were used. Invalid, rejected and bias are MCAP only. Every row ends with a line feed, so a file
+cut by a crash or a full disk is recognised: :func:`read_estimates_csv` refuses a last row
+without one, or any row with another number of fields, naming the file and the line.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 from functools import partial
 from pathlib import Path
 from typing import NamedTuple
@@ -77,7 +81,7 @@ from ._log import LogError, _version
 
 __all__ = [
     "CSV_COLUMNS", "CsvEstimateWriter", "EstimateChunk", "EstimateFileError", "EstimateWriter",
-    "METADATA_NAME", "TOPICS", "csv_header", "proto_text", "read_estimates",
+    "METADATA_NAME", "TOPICS", "csv_header", "proto_text", "read_estimates", "read_estimates_csv",
 ]
 
 #: Protobuf package of the estimate messages.
@@ -679,3 +683,115 @@ class CsvEstimateWriter(AtomicWriter):
                 *c["cage"].T.tolist(), *c["cage_rate"].T.tolist(),
                 self._masked_strings(~c["used"])]
         self._out.file.write("".join(map(self._fmt.format, *cols)))
+
+
+_MASKED = re.compile(r"(\d+(;\d+)*)?")
+_INT_COLUMNS = ("nis_dof", "gated", "failed")
+
+
+def read_estimates_csv(path: str | os.PathLike) -> dict:
+    """Read a :class:`CsvEstimateWriter` file (``flexbearing replay --csv``), checking every row.
+
+    A row cut by a crash, a kill or a full disk is refused rather than read as an estimate: the
+    last line must end with a line feed and every row must have the header's number of fields.
+
+    Returns
+    -------
+    dict
+        ``t`` (n,) [s], ``loads``, ``sigma_loads``, ``delta``, ``sigma_delta`` (n, 5), ``nis`` (n,),
+        ``nis_dof`` (n,) int64, ``gated``, ``failed`` (n,) bool, ``cage``, ``cage_rate`` (n, R),
+        ``masked`` (list of n strings, the ``;``-joined gauge indices), ``n_rows`` R and
+        ``columns`` (the header).
+
+    Raises
+    ------
+    EstimateFileError
+        (a ``ValueError``) naming the file and the line: not UTF-8, no or another header, a row
+        with another number of fields, a last row without line end, a value that is not a number
+        (or not 0/1 for ``gated``, ``failed``), times not increasing.
+    """
+    path = Path(path)
+
+    def bad(line: int | None, what: str) -> EstimateFileError:
+        return EstimateFileError(path, (f"line {line}: " if line else "") + what)
+
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise bad(None, f"cannot open: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise bad(line, f"not UTF-8 text (byte {exc.start}); not an estimate CSV") from None
+    if not text:
+        raise bad(None, f"empty file, expected the header line {','.join(csv_header(1)[:3])},...")
+    lines = text.split("\n")
+    if lines[-1] != "":
+        n = len(lines)
+        fields = lines[-1].count(",") + 1
+        raise bad(n, f"the last row is cut ({fields} fields, no line end): the file was not "
+                     "written to its end (killed run, full disk?); estimate it again")
+    lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines[:-1]]
+    header = lines[0].split(",")
+    n_rows = sum(1 for h in header if re.fullmatch(r"cage_\d+", h))
+    expected = csv_header(max(n_rows, 1))
+    if header != expected:
+        diff = next((i for i, (a, b) in enumerate(zip(header, expected)) if a != b),
+                    min(len(header), len(expected)))
+        got = header[diff] if diff < len(header) else "(end of line)"
+        want = expected[diff] if diff < len(expected) else "(end of line)"
+        raise bad(1, f"not an estimate CSV header: column {diff + 1} is {got!r}, expected {want!r}")
+    m = len(header)
+    rows = lines[1:]
+    for i, row in enumerate(rows):
+        k = row.count(",") + 1
+        if k != m:
+            raise bad(i + 2, f"{k} fields, expected {m} (a cut or damaged row)")
+    n = len(rows)
+    numeric = m - 1  # all but 'masked'
+    if n:
+        try:
+            values = np.loadtxt(io.StringIO("\n".join(rows)), delimiter=",", usecols=range(numeric),
+                                dtype=np.float64, ndmin=2, comments=None)
+        except ValueError:
+            for i, row in enumerate(rows):
+                for name, cell in zip(header, row.split(",")[:numeric]):
+                    try:
+                        float(cell)
+                    except ValueError:
+                        raise bad(i + 2, f"column '{name}': not a number: {cell[:40]!r}") from None
+            raise bad(None, "cannot parse the numbers") from None  # pragma: no cover - found above
+    else:
+        values = np.empty((0, numeric))
+    col = {name: values[:, j] for j, name in enumerate(header[:numeric])}
+    for name in _INT_COLUMNS:
+        v = col[name]
+        ok = np.isfinite(v) & (v == np.round(v)) & (v >= 0)
+        if name != "nis_dof":
+            ok &= v <= 1
+        if not ok.all():
+            i = int(np.argmin(ok))
+            raise bad(i + 2, f"column '{name}': {rows[i].split(',')[header.index(name)]!r} is not "
+                             f"{'a count' if name == 'nis_dof' else '0 or 1'}")
+    masked = [row.rsplit(",", 1)[1] for row in rows]
+    for i, cell in enumerate(masked):
+        if not _MASKED.fullmatch(cell):
+            raise bad(i + 2, f"column 'masked': {cell[:40]!r} is not ';'-joined gauge indices")
+    t = col["t_s"]
+    if n > 1 and not np.all(np.diff(t) > 0):
+        i = int(np.argmin(np.diff(t) > 0)) + 1
+        raise bad(i + 2, f"t_s = {t[i]!r} is not after the previous row's {t[i - 1]!r}")
+    lf = [c for _, c, _ in _LOAD_FIELDS]
+    dfn = [c for _, c, _ in _DISP_FIELDS]
+    stack = (lambda names: np.stack([col[c] for c in names], axis=1) if n
+             else np.empty((0, len(names))))
+    return {
+        "t": t, "loads": stack(lf), "sigma_loads": stack([f"sigma_{c}" for c in lf]),
+        "nis": col["nis"], "nis_dof": col["nis_dof"].astype(np.int64),
+        "gated": col["gated"].astype(bool), "failed": col["failed"].astype(bool),
+        "delta": stack(dfn), "sigma_delta": stack([f"sigma_{c}" for c in dfn]),
+        "cage": stack([f"cage_{r}" for r in range(n_rows)]),
+        "cage_rate": stack([f"cage_rate_{r}" for r in range(n_rows)]),
+        "masked": masked, "n_rows": n_rows, "columns": header,
+    }

@@ -14,9 +14,10 @@ The format is specified in ``docs/log-format.md``; the protobuf schema lives in
   default, ``microstrain`` accepted) and converted to strain [m/m] when read.
 
 Reading (:func:`open_log`) streams chunk by chunk in log-time order with a heap over the chunk
-index, so memory stays bounded by a few chunks whatever the log duration. Bad data is either
-rejected with a :class:`LogError` naming the file and topic/field, or handled as documented in
-:func:`open_log` and logged on the ``"flexbearing.replay.log"`` logger.
+index, so memory stays bounded by a few chunks whatever the log duration. CRCs are checked by
+default (a bit flip must not replay as data). Bad data is either rejected with a one-line
+:class:`LogError` naming the file and topic/field, or handled as documented in :func:`open_log`
+and logged on the ``"flexbearing.replay.log"`` logger.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ import logging
 import math
 import os
 import struct
+import zlib
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,10 +52,10 @@ logger = logging.getLogger("flexbearing.replay.log")
 
 __all__ = [
     "CorruptLogError", "CrcMismatchError", "DEFAULT_SATURATION_STRAIN", "Gap", "Gauge",
-    "GaugeCountError", "LogError", "LogInfo", "LogMetadata", "METADATA_NAME", "MissingTopicError",
-    "NotMcapError", "RecoveryInfo", "SchemaError", "StrainBlock", "StrainLog", "StrainLogWriter",
-    "TimestampError", "TopicBlock", "TopicInfo", "TruncatedLogError", "export_topic_csv",
-    "log_info", "open_log",
+    "GaugeCountError", "LogError", "LogInfo", "LogMetadata", "METADATA_NAME", "MAX_SHAFT_SPEED_RAD_S",
+    "MissingMetadataError", "MissingTopicError", "NotMcapError", "RecoveryInfo", "SchemaError",
+    "StrainBlock", "StrainLog", "StrainLogWriter", "TimestampError", "TooFewSamplesError",
+    "TopicBlock", "TopicInfo", "TruncatedLogError", "export_topic_csv", "log_info", "open_log",
 ]
 
 #: Name of the MCAP metadata record of the format.
@@ -72,6 +74,13 @@ GAP_FACTOR = 1.5
 SHAFT_MAX_GAP_S = 0.25
 #: Samples per message the writer uses.
 DEFAULT_BLOCK_SAMPLES = 100
+#: Shaft samples with a larger |speed| [rad/s] (about 955 000 rpm) are damaged data: dropped and
+#: reported, like non-finite ones (one such sample would otherwise spoil the angle unwrapping).
+MAX_SHAFT_SPEED_RAD_S = 1.0e5
+#: Shaft angles beyond this magnitude [rad] are damaged data (dropped and reported).
+MAX_SHAFT_ANGLE_RAD = 1.0e12
+#: A chunk that declares more than this many uncompressed bytes is damaged (not decompressed).
+MAX_CHUNK_BYTES = 1 << 30
 
 _MAGIC = b"\x89MCAP0\r\n"
 _STRAIN, _SHAFT = "/strain", "/shaft"
@@ -88,13 +97,16 @@ STRAIN_UNITS = {
 # Errors
 # --------------------------------------------------------------------------------------------
 class LogError(ValueError):
-    """A strain log cannot be read as asked. The message names the file and the topic or field."""
+    """A strain log cannot be read as asked. The message names the file and the topic or field.
+
+    The message is one line (line breaks of embedded library messages are folded), because the
+    command line prints it as ``flexbearing CMD: error: ...``."""
 
     def __init__(self, path: str | os.PathLike, what: str, topic: str | None = None):
         self.path = str(path)
         self.topic = topic
         where = f"{self.path}" + (f" [{topic}]" if topic else "")
-        super().__init__(f"{where}: {what}")
+        super().__init__(" ".join(f"{where}: {what}".splitlines()))
 
 
 class NotMcapError(LogError):
@@ -110,7 +122,8 @@ class CorruptLogError(LogError):
 
 
 class CrcMismatchError(CorruptLogError):
-    """A chunk's CRC does not match its content (only checked with ``validate_crcs=True``)."""
+    """A chunk's, the data section's or the summary's CRC does not match the content (checked by
+    default; ``validate_crcs=False`` skips the check)."""
 
 
 class MissingTopicError(LogError):
@@ -123,6 +136,15 @@ class SchemaError(LogError):
 
 class GaugeCountError(SchemaError):
     """A ``/strain`` message has a different number of gauges than the metadata says."""
+
+
+class MissingMetadataError(SchemaError):
+    """The log has no ``"flexbearing"`` metadata record: bearing, sample rate and gauge layout are
+    unknown, so it cannot be estimated (``require_metadata=False`` opens it for inspection)."""
+
+
+class TooFewSamplesError(LogError):
+    """The log holds fewer strain samples than a computation needs (:meth:`StrainLog.require_samples`)."""
 
 
 class TimestampError(LogError):
@@ -216,7 +238,10 @@ class LogMetadata:
 
     @classmethod
     def from_record(cls, data: dict[str, str], path: str | os.PathLike = "<metadata>") -> LogMetadata:
-        """Parse the MCAP string map; raises :class:`SchemaError` naming the bad key."""
+        """Parse the MCAP string map; raises :class:`SchemaError` naming the file and the bad key.
+
+        Every value is checked for its type and range here, at the read boundary, so a wrong value
+        is one error naming the key rather than a traceback (or a silent coercion) later."""
 
         def bad(key: str, why: str) -> SchemaError:
             return SchemaError(path, f"metadata '{METADATA_NAME}' field '{key}': {why}")
@@ -224,44 +249,47 @@ class LogMetadata:
         known = {"format", "format_version", "bearing", "sample_rate_hz", "n_gauges", "gauges",
                  "strain_units", "saturation_strain", "time_origin", "units", "scenario", "seed",
                  "truth_model", "bearing_hash"}
-        try:
-            rate = float(data["sample_rate_hz"])
-        except KeyError:
-            raise bad("sample_rate_hz", "missing") from None
-        except ValueError:
-            raise bad("sample_rate_hz", f"not a number: {data['sample_rate_hz']!r}") from None
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+            raise SchemaError(path, f"metadata '{METADATA_NAME}' is not a string map")
+        fmt = data.get("format")
+        if fmt is not None and fmt != FORMAT_NAME:
+            raise bad("format", f"{_short(fmt)}, expected {FORMAT_NAME!r} (not a strain log)")
+        version = data.get("format_version")
+        if version is not None and version.split(".", 1)[0].strip() != FORMAT_VERSION:
+            raise bad("format_version", f"{_short(version)}: this reader reads version "
+                                        f"{FORMAT_VERSION}")
+        if "sample_rate_hz" not in data:
+            raise bad("sample_rate_hz", "missing")
+        rate = _number(data["sample_rate_hz"], lambda why: bad("sample_rate_hz", why))
         if not (rate > 0 and math.isfinite(rate)):
-            raise bad("sample_rate_hz", f"must be > 0, got {rate}")
-        try:
-            raw = json.loads(data.get("gauges", "[]"))
-            gauges = tuple(Gauge(azimuth_rad=float(g["azimuth_rad"]), row=int(g["row"]),
-                                 axial_m=float(g.get("axial_m", 0.0)),
-                                 gauge_factor=float(g.get("gauge_factor", 2.0)),
-                                 name=str(g.get("name", ""))) for g in raw)
-        except (ValueError, TypeError, KeyError) as exc:
-            raise bad("gauges", f"not a JSON list of gauges ({exc})") from None
+            raise bad("sample_rate_hz", f"must be a finite number > 0, got {rate}")
+        gauges = _parse_gauges(data.get("gauges", "[]"), lambda why: bad("gauges", why))
         if "n_gauges" in data:
-            try:
-                n = int(data["n_gauges"])
-            except ValueError:
-                raise bad("n_gauges", f"not an integer: {data['n_gauges']!r}") from None
+            n = _integer(data["n_gauges"], lambda why: bad("n_gauges", why))
+            if n < 1:
+                raise bad("n_gauges", f"must be >= 1, got {n}")
             if gauges and n != len(gauges):
                 raise bad("n_gauges", f"{n} but 'gauges' lists {len(gauges)}")
             if not gauges:
                 gauges = tuple(Gauge(azimuth_rad=math.nan, row=-1, axial_m=math.nan,
                                      gauge_factor=math.nan, name=f"g{i}") for i in range(n))
+        elif not gauges:
+            raise bad("n_gauges", "missing, and no 'gauges' list: the number of strain columns is "
+                                  "unknown")
         units = data.get("strain_units", "m/m")
         if units not in STRAIN_UNITS:
-            raise bad("strain_units", f"unknown unit {units!r}; use one of {sorted(STRAIN_UNITS)}")
-        try:
-            sat = float(data.get("saturation_strain", DEFAULT_SATURATION_STRAIN))
-        except ValueError:
-            raise bad("saturation_strain", f"not a number: {data['saturation_strain']!r}") from None
+            raise bad("strain_units", f"unknown unit {_short(units)}; use one of {sorted(STRAIN_UNITS)}")
+        sat = DEFAULT_SATURATION_STRAIN
+        if "saturation_strain" in data:
+            sat = _number(data["saturation_strain"], lambda why: bad("saturation_strain", why))
+            if not sat > 0:  # NaN too: it would mask nothing, a negative value everything
+                raise bad("saturation_strain", f"must be > 0 [m/m] (inf: no saturation), got {sat}")
         seed = data.get("seed")
+        seed = (_integer(seed, lambda why: bad("seed", why)) if seed not in (None, "") else None)
         return cls(bearing=data.get("bearing", ""), sample_rate_hz=rate, gauges=gauges,
                    strain_units=units, saturation_strain=sat, scenario=data.get("scenario"),
-                   seed=int(seed) if seed not in (None, "") else None,
-                   truth_model=data.get("truth_model"), bearing_hash=data.get("bearing_hash") or None,
+                   seed=seed, truth_model=data.get("truth_model"),
+                   bearing_hash=data.get("bearing_hash") or None,
                    extra={k: v for k, v in data.items() if k not in known})
 
     def check_bearing(self, bearing, path, allow_other: bool = False) -> str | None:
@@ -301,11 +329,93 @@ class LogMetadata:
 
 
 
+def _short(value, limit: int = 60) -> str:
+    """``repr`` of a value cut to ``limit`` characters, for error messages (a whole gauges JSON
+    would drown the message)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _cut(text: str, limit: int = 200) -> str:
+    """``text`` cut to ``limit`` characters (library messages can quote whole buffers)."""
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _number(value, bad: Callable[[str], Exception]) -> float:
+    """A float from a metadata string or a JSON number (not a bool: ``true`` is no azimuth)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise bad(f"not a number: {_short(value)}")
+    try:
+        return float(value)
+    except (ValueError, OverflowError):
+        raise bad(f"not a number: {_short(value)}") from None
+
+
+def _integer(value, bad: Callable[[str], Exception]) -> int:
+    """An int from a metadata string or a JSON number; ``1.5`` is refused, not truncated."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise bad(f"not an integer: {_short(value)}")
+    if isinstance(value, int):
+        return value
+    if isinstance(value, str):
+        try:
+            return int(value)
+        except ValueError:
+            pass
+    try:
+        f = float(value)
+    except (ValueError, OverflowError):
+        raise bad(f"not an integer: {_short(value)}") from None
+    if not (math.isfinite(f) and f.is_integer()):
+        raise bad(f"not an integer: {_short(value)}")
+    return int(f)
+
+
+def _count(value, bad: Callable[[str], Exception]) -> int:
+    """A count field of a decoded message: absent (None) is 0; a list (JSON) or a fraction is an error."""
+    return 0 if value is None else _integer(value, bad)
+
+
+def _parse_gauges(text: str, bad: Callable[[str], Exception]) -> tuple[Gauge, ...]:
+    """The ``gauges`` JSON list; positions may be NaN (not recorded) but not infinite."""
+    try:
+        raw = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise bad(f"not JSON ({exc})") from None
+    if not isinstance(raw, list):
+        raise bad(f"not a JSON list of gauges (a {type(raw).__name__})")
+    out = []
+    for i, g in enumerate(raw):
+        if not isinstance(g, dict):
+            raise bad(f"entry {i} is not an object: {_short(g)}")
+
+        def field_bad(key, i=i):
+            return lambda why: bad(f"entry {i} key '{key}': {why}")
+
+        if "azimuth_rad" not in g or "row" not in g:
+            raise bad(f"entry {i} lacks 'azimuth_rad' or 'row'")
+        vals = {}
+        for key, default in (("azimuth_rad", None), ("axial_m", 0.0), ("gauge_factor", 2.0)):
+            v = _number(g.get(key, default), field_bad(key))
+            if math.isinf(v):
+                raise bad(f"entry {i} key '{key}': not finite ({v})")
+            vals[key] = v
+        row = _integer(g["row"], field_bad("row"))
+        if row < 0:
+            raise bad(f"entry {i} key 'row': must be >= 0, got {row}")
+        name = g.get("name", "")
+        if not isinstance(name, (str, int, float)) or isinstance(name, bool):
+            raise bad(f"entry {i} key 'name': not a string: {_short(name)}")
+        out.append(Gauge(azimuth_rad=vals["azimuth_rad"], row=row, axial_m=vals["axial_m"],
+                         gauge_factor=vals["gauge_factor"], name=str(name)))
+    return tuple(out)
+
+
 def _strain_factor(units: str, path, topic: str | None = _STRAIN) -> float:
     try:
         return STRAIN_UNITS[units]
-    except KeyError:
-        raise SchemaError(path, f"field 'units': unknown strain unit {units!r}; "
+    except (KeyError, TypeError):
+        raise SchemaError(path, f"field 'units': unknown strain unit {_short(units)}; "
                                 f"use one of {sorted(STRAIN_UNITS)}", topic) from None
 
 
@@ -498,6 +608,18 @@ class _Entry:
     start: int  # first log_time [ns]
     end: int  # last log_time [ns]
     channel_ids: frozenset | None  # None = unknown (load for every topic)
+    n_messages: int | None = None  # from the chunk's message indexes; None = unknown
+    n_bytes: int = 0  # size of the chunk record
+
+
+class _Footer(NamedTuple):
+    summary_start: int
+    summary_offset_start: int
+    summary_crc: int
+
+
+_FOOTER_SIZE = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, summary_crc
+_DATA_END_SIZE = 1 + 8 + 4  # opcode, length, data_section_crc
 
 
 @dataclass(frozen=True)
@@ -516,17 +638,32 @@ class RecoveryInfo:
     approx_lost_s: float
     #: Chunks skipped because they could not be decoded (CRC or decompression).
     bad_chunks: int = 0
+    #: File offsets of the skipped chunks (records, when the scan could not decode them).
+    bad_chunk_offsets: tuple[int, ...] = ()
+    #: Parts whose CRC failed but that were read anyway: ``"summary"`` (the chunks were then scanned
+    #: front to back), ``"data section"`` (a record outside the chunks -- header, metadata, schema,
+    #: channel, message index -- is damaged; the chunks' own CRCs were right).
+    damaged: tuple[str, ...] = ()
 
 
 class _Source:
-    """Messages of an MCAP file in log-time order, one chunk (or a few) in memory at a time."""
+    """Messages of an MCAP file in log-time order, one chunk (or a few) in memory at a time.
+
+    With ``validate_crcs`` the summary CRC and the data-section CRC (which covers every record
+    before the summary, the metadata record included) are checked when the file is opened; a
+    data section whose CRC is right makes the per-chunk CRCs redundant, so they are then not
+    computed again. Without a data-section CRC (writers that do not store one) each chunk's CRC
+    is checked when the chunk is read."""
 
     def __init__(self, path: Path, *, recover: bool, validate_crcs: bool):
         self.path = path
         self.recover = recover
         self.validate_crcs = validate_crcs
+        #: check each chunk's CRC when it is read (off once the data section's CRC was verified)
+        self.chunk_crcs = validate_crcs
         self.problems: list[str] = []
-        self.recovery: RecoveryInfo | None = None
+        self._scan_recovery: RecoveryInfo | None = None
+        self.damaged: list[str] = []
         self.bad_offsets: set[int] = set()
         try:
             self.size = path.stat().st_size
@@ -550,10 +687,15 @@ class _Source:
         self.f.seek(max(8, self.size - 8))
         tail_ok = self.size >= 16 + 8 and self.f.read(8) == _MAGIC
         summary, why = None, ""
-        if tail_ok:
+        footer = self._footer() if tail_ok else None
+        if tail_ok and footer is None:
+            why = "summary unreadable (no footer record before the closing magic)"
+        elif tail_ok and self.validate_crcs and not self._summary_crc_ok(footer):
+            why = "summary unreadable (CRC mismatch)"
+        elif tail_ok:
             try:
                 self.f.seek(0)
-                reader = SeekingReader(self.f, validate_crcs=self.validate_crcs)
+                reader = SeekingReader(self.f, validate_crcs=False)
                 summary = reader.get_summary()
                 self.metadata = list(reader.iter_metadata()) if summary is not None else []
                 if summary is None:
@@ -570,8 +712,11 @@ class _Source:
             self.counts = dict(summary.statistics.channel_message_counts)
             self.entries = [
                 _Entry(ci.chunk_start_offset, ci.message_start_time, ci.message_end_time,
-                       frozenset(ci.message_index_offsets) or None)
+                       frozenset(ci.message_index_offsets) or None, _index_count(ci),
+                       ci.chunk_length)
                 for ci in summary.chunk_indexes]
+            if self.validate_crcs:
+                self._check_data_section(footer)
             return
         # No usable summary: a valid but unindexed file is scanned without complaint; a damaged
         # or unfinished one only with recover=True.
@@ -583,9 +728,123 @@ class _Source:
                     self.path, f"truncated or unfinished file (no MCAP footer; {n_chunks} complete "
                                f"chunks, {self.size - end} trailing bytes unreadable); "
                                "open with recover=True to read the complete chunks")
+            if why == "summary unreadable (CRC mismatch)":
+                raise CrcMismatchError(
+                    self.path, f"CRC mismatch in the summary section (from byte "
+                               f"{footer.summary_start}: chunk index, channels, statistics); the "
+                               "file is damaged (recover=True scans the chunks front to back)")
             raise CorruptLogError(self.path, f"{why}; open with recover=True to scan the "
                                              "chunks front to back")
+        if why == "summary unreadable (CRC mismatch)":
+            self._damage("summary", "summary section CRC mismatch: the chunks were scanned front "
+                                    "to back")
         self._scan(damaged)
+
+    def _footer(self) -> _Footer | None:
+        """The footer record before the closing magic, or None if there is none."""
+        if self.size < 8 + _FOOTER_SIZE + 8:
+            return None
+        self.f.seek(self.size - 8 - _FOOTER_SIZE)
+        opcode, length, start, offset_start, crc = struct.unpack("<BQQQI", self.f.read(_FOOTER_SIZE))
+        if opcode != 0x02 or length != _FOOTER_SIZE - 9:
+            return None
+        return _Footer(start, offset_start, crc)
+
+    def _summary_crc_ok(self, footer: _Footer) -> bool:
+        """Whether the summary (and the footer fields before its CRC) match ``summary_crc``; a
+        summary_start outside the file is a mismatch too (the footer itself is damaged)."""
+        end = self.size - 8 - _FOOTER_SIZE
+        if footer.summary_start == 0:
+            return footer.summary_crc == 0 or footer.summary_crc == zlib.crc32(
+                struct.pack("<BQQQ", 0x02, _FOOTER_SIZE - 9, 0, footer.summary_offset_start))
+        if not 8 <= footer.summary_start <= end:
+            return False
+        if footer.summary_crc == 0:  # written without CRCs: nothing to check
+            return True
+        self.f.seek(footer.summary_start)
+        crc = zlib.crc32(self.f.read(end - footer.summary_start))
+        crc = zlib.crc32(struct.pack("<BQQQ", 0x02, _FOOTER_SIZE - 9, footer.summary_start,
+                                     footer.summary_offset_start), crc)
+        return crc == footer.summary_crc
+
+    def _check_data_section(self, footer: _Footer) -> None:
+        """Verify the data-section CRC of the DataEnd record (if the writer stored one).
+
+        On a mismatch the damage is located with the chunks' own CRCs: a damaged chunk is a
+        :class:`CrcMismatchError` naming its offset and topics (``recover``: skipped later); if every
+        chunk is right, the damage is in a record outside the chunks (the metadata record, say)."""
+        de = (footer.summary_start if footer.summary_start else self.size - 8 - _FOOTER_SIZE)
+        de -= _DATA_END_SIZE
+        if de < 8:
+            return
+        self.f.seek(de)
+        opcode, length, expected = struct.unpack("<BQI", self.f.read(_DATA_END_SIZE))
+        if opcode != 0x0F or length != 4:
+            text = f"no DataEnd record at byte {de}, where the footer puts the end of the data section"
+            if not self.recover:
+                raise CorruptLogError(self.path, f"{text}; the file is damaged (recover=True scans "
+                                                 "the chunks front to back)")
+            self._damage("summary", f"{text}: the chunks were scanned front to back")
+            self._scan(True)
+            return
+        if expected == 0:  # the writer stored no data-section CRC: check each chunk when read
+            return
+        self.f.seek(0)
+        crc, left = 0, de
+        while left > 0:
+            piece = self.f.read(min(left, 1 << 20))
+            if not piece:
+                break
+            crc = zlib.crc32(piece, crc)
+            left -= len(piece)
+        if crc == expected:
+            self.chunk_crcs = False  # every chunk is covered by the data-section CRC
+            return
+        bad = []
+        for e in self.entries:
+            try:
+                self._load(e, crc_check=True, raise_always=True)
+            except CorruptLogError as err:
+                if not self.recover:
+                    raise
+                bad.append((e, err))
+        for e, err in bad:
+            self._bad_chunk(e.offset, err)
+        if not bad:
+            what = (f"CRC mismatch in the data section (bytes 0-{de}): expected {expected:#010x}, "
+                    f"computed {crc:#010x}; every chunk's own CRC is right, so a record outside "
+                    "the chunks (header, metadata, schema, channel, message index) is damaged")
+            if not self.recover:
+                raise CrcMismatchError(self.path, what + " (recover=True reads the file anyway)")
+            self._damage("data section", what + "; read anyway (recover)")
+
+    def _damage(self, part: str, text: str) -> None:
+        self.damaged.append(part)
+        self.problems.append(text)
+        logger.warning("%s: %s", self.path, text)
+
+    @property
+    def recovery(self) -> RecoveryInfo | None:
+        """What was recovered or skipped so far (None: nothing); chunks are read lazily, so the
+        count is complete after a full pass (``StrainLog.info()``)."""
+        base = self._scan_recovery
+        if base is None and not self.bad_offsets and not self.damaged:
+            return None
+        bad = tuple(sorted(self.bad_offsets))
+        if base is None:  # read through the summary: account for the skipped chunks
+            skipped = [e for e in self.entries if e.offset in self.bad_offsets]
+            known = [e.n_messages for e in skipped]
+            lost_msgs = sum(k for k in known if k is not None)
+            total = sum(e.n_bytes for e in self.entries)
+            span = ((max(e.end for e in self.entries) - min(e.start for e in self.entries)) * 1e-9
+                    if self.entries else 0.0)
+            lost_bytes = sum(e.n_bytes for e in skipped)
+            base = RecoveryInfo(chunks=len(self.entries) - len(skipped),
+                                messages=max(sum(self.counts.values()) - lost_msgs, 0),
+                                bytes_lost=0,
+                                approx_lost_s=lost_bytes * span / total if total else 0.0)
+        return dataclasses.replace(base, bad_chunks=len(bad), bad_chunk_offsets=bad,
+                                   damaged=tuple(self.damaged))
 
     def _records(self, stop_at_data_end: bool = True) -> Iterator[tuple[int, int, int]]:
         """(offset, opcode, length) of every complete record after the magic."""
@@ -613,7 +872,7 @@ class _Source:
         """Build channels, counts and the chunk list by reading the file front to back."""
         self.channels, self.schemas, self.counts = {}, {}, {}
         self.metadata, self.entries = [], []
-        end, n_chunks, n_msgs, bad, data_bytes = 8, 0, 0, 0, 0
+        end, n_chunks, n_msgs, data_bytes = 8, 0, 0, 0
         t_min, t_max = None, None
         for pos, opcode, length in self._records():
             end = pos + 9 + length
@@ -623,7 +882,7 @@ class _Source:
             stream = ReadDataStream(io.BytesIO(body))
             try:
                 if opcode == 0x06:
-                    records = breakup_chunk(Chunk.read(stream), validate_crc=self.validate_crcs)
+                    records = self._decode_chunk(stream, self.chunk_crcs)
                 elif opcode == 0x05:
                     records = [Message.read(stream, length)]
                 elif opcode == 0x0C:
@@ -632,10 +891,10 @@ class _Source:
                 else:
                     records = [Schema.read(stream) if opcode == 0x03 else Channel.read(stream)]
             except Exception as exc:  # noqa: BLE001
+                err = _chunk_error(self.path, pos, exc, None, opcode)
                 if not self.recover:
-                    raise _chunk_error(self.path, pos, exc, None) from None
-                bad += 1
-                self._bad_chunk(pos, exc)
+                    raise err from None
+                self._bad_chunk(pos, err, _RECORD_NAMES.get(opcode, "chunk"))
                 continue
             ids, start, stop = set(), None, None
             for r in records:
@@ -650,7 +909,7 @@ class _Source:
                     start = r.log_time if start is None else min(start, r.log_time)
                     stop = r.log_time if stop is None else max(stop, r.log_time)
             if start is not None:
-                self.entries.append(_Entry(pos, start, stop, frozenset(ids)))
+                self.entries.append(_Entry(pos, start, stop, frozenset(ids), len(records), 9 + length))
                 t_min = start if t_min is None else min(t_min, start)
                 t_max = stop if t_max is None else max(t_max, stop)
                 data_bytes += 9 + length
@@ -663,20 +922,36 @@ class _Source:
         # logger never wrote cannot be known
         approx = (max(lost, self.incomplete_record) * span / data_bytes if data_bytes
                   else math.nan)
-        self.recovery = RecoveryInfo(chunks=n_chunks, messages=n_msgs, bytes_lost=lost,
-                                     approx_lost_s=approx, bad_chunks=bad)
+        self._scan_recovery = RecoveryInfo(chunks=n_chunks, messages=n_msgs, bytes_lost=lost,
+                                           approx_lost_s=approx)
         text = (f"recovered {n_msgs} messages from {n_chunks} complete chunks "
                 f"(data up to {span:.3f} s after the first message); {lost} bytes at the end "
                 f"unreadable (about {approx:.2f} s of data lost)")
         self.problems.append(text)
         logger.warning("%s: %s", self.path, text)
 
-    def _bad_chunk(self, offset: int, exc: Exception) -> None:
+    @staticmethod
+    def _decode_chunk(stream: ReadDataStream, crc: bool) -> list:
+        """The records of a chunk; a compression or size the format cannot have is refused before
+        anything is decompressed (a damaged size must not become a giant allocation)."""
+        chunk = Chunk.read(stream)
+        if chunk.compression not in ("", "zstd", "lz4"):
+            raise ValueError(f"unknown chunk compression {_short(chunk.compression)}")
+        if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+            raise ValueError(f"chunk declares {chunk.uncompressed_size} uncompressed bytes "
+                             f"(more than {MAX_CHUNK_BYTES})")
+        if not chunk.compression and chunk.uncompressed_size != len(chunk.data):
+            raise ValueError(f"uncompressed chunk declares {chunk.uncompressed_size} bytes but "
+                             f"holds {len(chunk.data)}")
+        return breakup_chunk(chunk, validate_crc=crc)
+
+    def _bad_chunk(self, offset: int, err: LogError, kind: str = "chunk") -> None:
+        """Skip a chunk (recover): remember it, report it and log it once."""
         if offset in self.bad_offsets:
             return
         self.bad_offsets.add(offset)
-        err = _chunk_error(self.path, offset, exc, self._topics_at(offset))
-        text = f"skipped undecodable chunk at byte {offset}: {err.args[0].split(': ', 1)[1]}"
+        what = err.args[0].split(": ", 1)[1] if ": " in err.args[0] else err.args[0]
+        text = f"skipped undecodable {kind} at byte {offset}: {what}"
         self.problems.append(text)
         logger.warning("%s: %s", self.path, text)
 
@@ -686,22 +961,40 @@ class _Source:
                 return sorted({self.channels[c].topic for c in e.channel_ids if c in self.channels})
         return None
 
-    def _load(self, e: _Entry) -> list:
-        self.f.seek(e.offset)
-        opcode, length = struct.unpack("<BQ", self.f.read(9))
-        stream = ReadDataStream(io.BytesIO(self.f.read(length)))
-        if opcode == 0x05:
-            return [Message.read(stream, length)]
-        if opcode != 0x06:
-            raise CorruptLogError(self.path, f"chunk index points at byte {e.offset}, which "
-                                             f"holds record opcode {opcode:#x}, not a chunk")
+    def _load(self, e: _Entry, *, crc_check: bool | None = None, raise_always: bool = False) -> list:
+        """The records of the chunk (or message) at ``e``; with ``recover`` a chunk that cannot be
+        decoded is skipped (reported once), else a :class:`CorruptLogError` naming it."""
+        if e.offset in self.bad_offsets:
+            return []
+        crc = self.chunk_crcs if crc_check is None else crc_check
         try:
-            return breakup_chunk(Chunk.read(stream), validate_crc=self.validate_crcs)
-        except Exception as exc:  # noqa: BLE001
-            if self.recover:
-                self._bad_chunk(e.offset, exc)
+            if not 8 <= e.offset <= self.size - 9:
+                raise CorruptLogError(self.path, f"chunk index points at byte {e.offset}, outside "
+                                                 f"the file ({self.size} bytes)")
+            self.f.seek(e.offset)
+            opcode, length = struct.unpack("<BQ", self.f.read(9))
+            if e.offset + 9 + length > self.size:
+                raise CorruptLogError(self.path, f"record at byte {e.offset} declares {length} bytes, "
+                                                 "past the end of the file")
+            stream = ReadDataStream(io.BytesIO(self.f.read(length)))
+            if opcode == 0x05:
+                try:
+                    return [Message.read(stream, length)]
+                except Exception as exc:  # noqa: BLE001
+                    raise _chunk_error(self.path, e.offset, exc, self._topics_at(e.offset),
+                                       opcode) from None
+            if opcode != 0x06:
+                raise CorruptLogError(self.path, f"chunk index points at byte {e.offset}, which "
+                                                 f"holds record opcode {opcode:#x}, not a chunk")
+            try:
+                return self._decode_chunk(stream, crc)
+            except Exception as exc:  # noqa: BLE001
+                raise _chunk_error(self.path, e.offset, exc, self._topics_at(e.offset)) from None
+        except CorruptLogError as err:
+            if self.recover and not raise_always:
+                self._bad_chunk(e.offset, err)
                 return []
-            raise _chunk_error(self.path, e.offset, exc, self._topics_at(e.offset)) from None
+            raise
 
     def topic_ids(self, topics: Iterable[str]) -> set[int]:
         topics = set(topics)
@@ -734,14 +1027,27 @@ class _Source:
             yield self.channels[msg.channel_id], msg
 
 
-def _chunk_error(path, offset: int, exc: Exception, topics) -> CorruptLogError:
-    where = f"chunk at byte {offset}" + (f" (topics {', '.join(topics)})" if topics else "")
+def _index_count(ci) -> int | None:
+    """Messages of a chunk from its summary index: each message index record is 9 + 6 bytes of
+    header plus 16 bytes per message (None when the numbers do not add up)."""
+    k = len(ci.message_index_offsets)
+    n, rest = divmod(ci.message_index_length - 15 * k, 16)
+    return n if k and not rest and n >= 0 else None
+
+
+_RECORD_NAMES = {0x03: "schema", 0x04: "channel", 0x05: "message", 0x0C: "metadata"}
+
+
+def _chunk_error(path, offset: int, exc: Exception, topics, opcode: int = 0x06) -> CorruptLogError:
+    kind = _RECORD_NAMES.get(opcode, "chunk")
+    where = f"{kind} record at byte {offset}" if kind != "chunk" else f"chunk at byte {offset}"
+    where += f" (topics {', '.join(topics)})" if topics else ""
     if isinstance(exc, CRCValidationError):
         return CrcMismatchError(path, f"CRC mismatch in {where}: expected {exc.expected:#010x}, "
                                       f"computed {exc.actual:#010x}; the data is damaged "
                                       "(recover=True skips the chunk)")
-    return CorruptLogError(path, f"cannot decode {where}: {type(exc).__name__}: {exc} "
-                                 "(recover=True skips the chunk)")
+    return CorruptLogError(path, f"cannot decode {where}: {type(exc).__name__}: {_cut(str(exc))} "
+                                 f"(recover=True skips the {kind})")
 
 
 # --------------------------------------------------------------------------------------------
@@ -803,40 +1109,61 @@ def _make_decoder(path, ch: Channel, schema: Schema | None) -> Callable[[bytes],
 
 
 def _as_block(path, topic: str, d: dict, log_time: int) -> _Decoded:
+    """The block header of a decoded message, checked so that nothing later allocates or indexes
+    by an unchecked count: ``n_samples`` may not exceed the values the message holds."""
+
+    def bad(what: str) -> SchemaError:
+        return SchemaError(path, f"message at log_time {log_time}: {what}", topic)
+
     try:
         start = int(d.get("start_time_ns") or 0) or int(log_time)
         period = float(d.get("sample_period_s") or 0.0)
         n = int(d.get("n_samples") or 0)
-    except (TypeError, ValueError) as exc:
-        raise SchemaError(path, f"message at log_time {log_time}: bad header field ({exc})",
-                          topic) from None
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise bad(f"bad header field ({exc})") from None
+    if n < 0 or start < 0:
+        raise bad(f"negative header field (n_samples = {n}, start_time_ns = {start})")
     offs = d.get("sample_time_offset_ns")
-    offs = None if offs is None or len(offs) == 0 else np.asarray(offs, dtype=np.int64)
+    try:
+        offs = None if offs is None or len(offs) == 0 else np.asarray(offs, dtype=np.int64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise bad(f"field 'sample_time_offset_ns': {exc}") from None
+    if offs is not None and offs.ndim != 1:
+        raise bad("field 'sample_time_offset_ns' is not a list of integers")
+    arrays = {k: v for k, v in d.items() if isinstance(v, np.ndarray) and k != "sample_time_offset_ns"}
     if n == 0:  # not given: infer
-        if offs is not None:
-            n = len(offs)
-        else:
-            arrays = [v for k, v in d.items() if isinstance(v, np.ndarray)
-                      and k != "sample_time_offset_ns"]
-            if topic == _STRAIN and "strain" in d and d.get("n_gauges"):
-                n = len(d["strain"]) // int(d["n_gauges"])
-            elif topic == "/truth/element_loads" and d.get("n_rows") and d.get("n_balls"):
-                n = len(d["load"]) // (int(d["n_rows"]) * int(d["n_balls"]))
+        try:
+            if offs is not None:
+                n = len(offs)
+            elif topic == _STRAIN and "strain" in arrays and d.get("n_gauges"):
+                n = len(arrays["strain"]) // int(d["n_gauges"])
+            elif (topic == "/truth/element_loads" and "load" in arrays and d.get("n_rows")
+                  and d.get("n_balls")):
+                n = len(arrays["load"]) // (int(d["n_rows"]) * int(d["n_balls"]))
             elif arrays:
-                n = len(arrays[0])
+                n = len(next(iter(arrays.values())))
+        except (TypeError, ValueError, OverflowError, ZeroDivisionError) as exc:
+            raise bad(f"bad count field ({exc})") from None
+        n = max(n, 0)
+    held = max((v.size for v in arrays.values()), default=0)
+    if n > held:
+        raise bad(f"field 'n_samples' is {n} but the message holds {held} values")
     if offs is not None and len(offs) != n:
-        raise SchemaError(path, f"message at log_time {log_time}: field 'sample_time_offset_ns' "
-                                f"has {len(offs)} entries for n_samples={n}", topic)
+        raise bad(f"field 'sample_time_offset_ns' has {len(offs)} entries for n_samples={n}")
     if offs is None and n > 1 and not (period > 0 and math.isfinite(period)):
-        raise SchemaError(path, f"message at log_time {log_time}: field 'sample_period_s' must "
-                                f"be > 0 (got {period})", topic)
+        raise bad(f"field 'sample_period_s' must be > 0 (got {period})")
     return _Decoded(start, period, n, offs, d)
 
 
 def _rel_times(b: _Decoded, t0_ns: int) -> np.ndarray:
+    """Sample times [s] from ``t0_ns``. Computed in float64 from the integer difference, so a
+    start or offset far from the origin cannot overflow int64 (exact below 2**53 ns, 104 days)."""
+    base = float(b.start_ns - t0_ns)
     if b.offsets is not None:
-        return (b.offsets + (b.start_ns - t0_ns)) * 1e-9
-    return (b.start_ns - t0_ns) * 1e-9 + np.arange(b.n) * b.period
+        return (b.offsets.astype(np.float64) + base) * 1e-9
+    if b.n == 1:  # one sample: no period needed (0 * NaN would be NaN)
+        return np.array([base * 1e-9])
+    return base * 1e-9 + np.arange(b.n) * b.period
 
 
 # --------------------------------------------------------------------------------------------
@@ -958,6 +1285,7 @@ class _Stats:
     max_jitter: float = 0.0
     jitter_out: int = 0
     shaft_invalid: int = 0
+    shaft_damaged: int = 0
     dropped_messages: int = 0
     period_mismatch: float | None = None
 
@@ -972,6 +1300,8 @@ class _ShaftTrack:
     ``theta_k + (omega_k + omega_k+1) / 2 * dt`` (works for one sample per block).
     Interpolation: cubic Hermite in the angle with the speed as derivative, linear in the speed.
     Within SHAFT_MAX_GAP_S of the first/last sample the angle is extrapolated at constant speed.
+    Damaged samples (not finite, |speed| > MAX_SHAFT_SPEED_RAD_S, |angle| > MAX_SHAFT_ANGLE_RAD) are
+    dropped and counted: one of them would make every later unwrapped angle NaN or meaningless.
     """
 
     def __init__(self, max_gap: float):
@@ -980,6 +1310,7 @@ class _ShaftTrack:
         self.th = np.empty(0)
         self.w = np.empty(0)
         self.dropped = 0
+        self.damaged = 0
 
     @property
     def last_t(self) -> float:
@@ -987,6 +1318,12 @@ class _ShaftTrack:
 
     def append(self, t, th, w) -> None:
         t, th, w = (np.asarray(a, dtype=np.float64) for a in (t, th, w))
+        with np.errstate(invalid="ignore"):
+            sound = (np.isfinite(t) & np.isfinite(th) & np.isfinite(w)
+                     & (np.abs(w) <= MAX_SHAFT_SPEED_RAD_S) & (np.abs(th) <= MAX_SHAFT_ANGLE_RAD))
+        if not sound.all():
+            self.damaged += int((~sound).sum())
+            t, th, w = t[sound], th[sound], w[sound]
         keep = t > np.maximum.accumulate(np.concatenate([[self.last_t], t]))[:-1]
         self.dropped += int((~keep).sum())
         t, th, w = t[keep], th[keep], w[keep]
@@ -1048,8 +1385,8 @@ class _ShaftTrack:
 # --------------------------------------------------------------------------------------------
 # Reader
 # --------------------------------------------------------------------------------------------
-def open_log(path: str | os.PathLike, *, recover: bool = False, validate_crcs: bool = False,
-             require: Iterable[str] = (_STRAIN, _SHAFT)) -> StrainLog:
+def open_log(path: str | os.PathLike, *, recover: bool = False, validate_crcs: bool = True,
+             require: Iterable[str] = (_STRAIN, _SHAFT), require_metadata: bool = True) -> StrainLog:
     """Open a strain log for streaming.
 
     Parameters
@@ -1057,15 +1394,31 @@ def open_log(path: str | os.PathLike, *, recover: bool = False, validate_crcs: b
     path : the ``.mcap`` file.
     recover : read a truncated/unfinished file (every complete chunk, front to back), skip chunks
         that fail to decode or fail their CRC, and drop (instead of raising on) messages with a
-        wrong gauge count or backward-running time. Everything recovered or dropped is logged and
-        listed in ``info().problems``.
-    validate_crcs : check each chunk's CRC when it is read (:class:`CrcMismatchError`).
+        wrong gauge count or backward-running time. Everything recovered or dropped is logged,
+        listed in ``info().problems`` and counted in ``info().recovery``.
+    validate_crcs : check the CRCs (default): the summary's and the data section's when the file
+        is opened (the data section covers the metadata record and every chunk), else, for files
+        written without a data-section CRC, each chunk's when it is read. A mismatch is a
+        :class:`CrcMismatchError` naming the chunk's offset and topics (``recover``: the chunk is
+        skipped). ``False`` skips the checks (a damaged number then reads as a number).
     require : topics that must exist (:class:`MissingTopicError`); ``()`` to inspect any file.
+    require_metadata : a log without the ``"flexbearing"`` metadata record is a
+        :class:`MissingMetadataError` (it cannot be estimated); ``False`` opens it (gauge count
+        from the messages, reported in ``info().problems``), as :func:`log_info` does.
 
     Handling of bad data (documented contract)
     ------------------------------------------
+    Every error is one line naming the file (and the topic and field where that applies).
+
     * not MCAP -> :class:`NotMcapError`; truncated -> :class:`TruncatedLogError` (suggests
       ``recover``); undecodable chunk -> :class:`CorruptLogError`; CRC -> :class:`CrcMismatchError`.
+    * metadata record missing -> :class:`MissingMetadataError`; a value of the wrong type or out of
+      range (``sample_rate_hz``, ``n_gauges``, ``gauges``, ``saturation_strain``, ``seed``, ...) ->
+      :class:`SchemaError` naming the key.
+    * a block header that does not fit its arrays (``n_samples``, offsets, period) ->
+      :class:`SchemaError`.
+    * shaft samples that are not finite, or faster than :data:`MAX_SHAFT_SPEED_RAD_S`, are dropped
+      and reported (the neighbouring samples give the angle).
     * wrong gauge count in a ``/strain`` message -> :class:`GaugeCountError` (recover: the message
       is dropped and shows up as a gap).
     * NaN/inf or saturated samples (``|strain| >= saturation_strain``, default
@@ -1079,16 +1432,18 @@ def open_log(path: str | os.PathLike, *, recover: bool = False, validate_crcs: b
     * intervals within ``(1 +- JITTER_TOLERANCE)`` x period are tolerated jitter (maximum
       reported); intervals outside that bound but not gaps are kept and counted as problems.
     """
-    return StrainLog(path, recover=recover, validate_crcs=validate_crcs, require=require)
+    return StrainLog(path, recover=recover, validate_crcs=validate_crcs, require=require,
+                     require_metadata=require_metadata)
 
 
 class StrainLog:
     """An open strain log. Use :func:`open_log`. Closes with ``close()`` or a ``with`` block."""
 
-    def __init__(self, path, *, recover: bool = False, validate_crcs: bool = False,
-                 require: Iterable[str] = (_STRAIN, _SHAFT)):
+    def __init__(self, path, *, recover: bool = False, validate_crcs: bool = True,
+                 require: Iterable[str] = (_STRAIN, _SHAFT), require_metadata: bool = True):
         self.path = Path(path)
         self.recover = recover
+        self.require_metadata = require_metadata
         self._src = _Source(self.path, recover=recover, validate_crcs=validate_crcs)
         self._info: LogInfo | None = None
         self._decoders: dict[int, Callable] = {}
@@ -1125,8 +1480,21 @@ class StrainLog:
             self.problems.append("several /strain channels; all are read as one stream")
         recs = [m for m in src.metadata if m.name == METADATA_NAME]
         self.metadata: LogMetadata | None = None
+        if len(recs) > 1 and any(dict(r.metadata) != dict(recs[0].metadata) for r in recs[1:]):
+            raise SchemaError(self.path, f"{len(recs)} different metadata records named "
+                                         f"'{METADATA_NAME}'; which one holds is unknown")
         if recs:
             self.metadata = LogMetadata.from_record(recs[0].metadata, self.path)
+            if any(math.isnan(g.azimuth_rad) for g in self.metadata.gauges):
+                self.problems.append(f"metadata '{METADATA_NAME}' records no gauge positions "
+                                     "('gauges'): the layout cannot be checked against the bearing")
+        elif self.require_metadata:
+            others = sorted({m.name for m in src.metadata})
+            raise MissingMetadataError(
+                self.path, f"no MCAP metadata record '{METADATA_NAME}' (records: "
+                           f"{', '.join(map(repr, others)) or 'none'}): bearing, sample rate and "
+                           "gauge layout are unknown; write the log with StrainLogWriter or "
+                           "`flexbearing log import`")
         else:
             self.problems.append(f"no '{METADATA_NAME}' metadata record: gauge layout unknown")
         # strain unit: channel metadata 'units' wins; it must agree with the metadata record
@@ -1159,10 +1527,14 @@ class StrainLog:
                 b = self._decode(ch, msg)
                 self.time_origin_ns = b.start_ns + (int(b.offsets[0]) if b.offsets is not None
                                                     else 0)
-                first_period = b.period or None
+                first_period = b.period if b.period > 0 and math.isfinite(b.period) else None
                 if not self.n_gauges:
-                    self.n_gauges = int(b.fields.get("n_gauges") or 0) or int(
-                        ch.metadata.get("n_gauges", 0))
+                    bad = lambda why: SchemaError(self.path, f"field 'n_gauges': {why}", _STRAIN)  # noqa: E731
+                    self.n_gauges = max(_count(b.fields.get("n_gauges"), bad)
+                                        or _integer(ch.metadata.get("n_gauges", "0"), bad), 0)
+                    held = int(np.size(b.fields.get("strain", [])))
+                    if self.n_gauges > max(held, 1):
+                        raise bad(f"{self.n_gauges} gauges, but the first message holds {held} values")
                 break
         if self.metadata is not None:
             self.period = 1.0 / self.metadata.sample_rate_hz
@@ -1182,7 +1554,8 @@ class StrainLog:
             d = dec(msg.data)
         except Exception as exc:  # noqa: BLE001
             raise SchemaError(self.path, f"message at log_time {msg.log_time} cannot be decoded "
-                                         f"as {ch.message_encoding}: {exc}", ch.topic) from None
+                                         f"as {ch.message_encoding}: {_cut(str(exc))}",
+                              ch.topic) from None
         return _as_block(self.path, ch.topic, d, msg.log_time)
 
     # -- public API ---------------------------------------------------------------------------
@@ -1224,8 +1597,8 @@ class StrainLog:
         last = -math.inf
         for ch, msg in self._src.iter_messages([topic], lo, hi):
             b = self._decode(ch, msg)
+            data = self._topic_arrays(topic, b, msg.log_time)  # sizes checked before any time array
             t = _rel_times(b, t0)
-            data = self._topic_arrays(topic, b, msg.log_time)
             keep = t > last
             if t_start is not None:
                 keep &= t >= t_start
@@ -1271,15 +1644,34 @@ class StrainLog:
             recovery=self._src.recovery, problems=problems)
         return self._info
 
+    def require_samples(self, n_min: int, purpose: str = "an estimate") -> int:
+        """The number of strain samples per gauge (``info().n_samples``), or a one-line
+        :class:`TooFewSamplesError` naming the file when it is below ``n_min``.
+
+        The reader accepts a log of any length (``log info`` must show a one-sample log); a
+        computation that needs ``n_min`` samples calls this before any work, so that a too short
+        log is an error naming the file rather than a traceback or an empty result."""
+        info = self.info()
+        n = info.n_samples
+        if n < n_min:
+            raise TooFewSamplesError(
+                self.path, f"{n} strain sample{'' if n == 1 else 's'} per gauge "
+                           f"({info.duration_s:.6g} s); {purpose} needs at least {n_min}", _STRAIN)
+        return n
+
     # -- internals ----------------------------------------------------------------------------
     def _topic_arrays(self, topic: str, b: _Decoded, log_time: int) -> dict[str, np.ndarray]:
         d, n = b.fields, b.n
         if topic == _STRAIN:
             return {"strain": self._strain_array(b, log_time)[0]}
         if topic == "/truth/element_loads":
-            r, k = int(d.get("n_rows") or 0), int(d.get("n_balls") or 0)
-            load = np.asarray(d.get("load", []), dtype=np.float64)
-            if r * k * n != load.size:
+            bad = lambda why: SchemaError(self.path, f"message at log_time {log_time}: {why}", topic)  # noqa: E731
+            r, k = _count(d.get("n_rows"), bad), _count(d.get("n_balls"), bad)
+            try:
+                load = np.asarray(d.get("load", []), dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise bad(f"field 'load': {_cut(str(exc))}") from None
+            if r < 0 or k < 0 or r * k * n != load.size:
                 raise SchemaError(self.path, f"message at log_time {log_time}: field 'load' has "
                                              f"{load.size} values, expected n_samples*n_rows*"
                                              f"n_balls = {n}*{r}*{k}", topic)
@@ -1289,7 +1681,11 @@ class StrainLog:
                  else [k for k, v in d.items() if isinstance(v, np.ndarray)
                        and k != "sample_time_offset_ns"])
         for name in names:
-            v = np.asarray(d.get(name, []), dtype=np.float64)
+            try:
+                v = np.asarray(d.get(name, []), dtype=np.float64)
+            except (TypeError, ValueError) as exc:
+                raise SchemaError(self.path, f"message at log_time {log_time}: field '{name}': "
+                                             f"{_cut(str(exc))}", topic) from None
             if v.shape != (n,):
                 raise SchemaError(self.path, f"message at log_time {log_time}: field '{name}' "
                                              f"has {v.size} values for n_samples={n}", topic)
@@ -1298,14 +1694,19 @@ class StrainLog:
 
     def _strain_array(self, b: _Decoded, log_time: int) -> tuple[np.ndarray, int]:
         d = b.fields
-        x = np.asarray(d.get("strain", []), dtype=np.float64)
-        g = int(d.get("n_gauges") or 0) or self.n_gauges
+        try:
+            x = np.asarray(d.get("strain", []), dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise SchemaError(self.path, f"message at log_time {log_time}: field 'strain': "
+                                         f"{_cut(str(exc))}", _STRAIN) from None
+        g = _count(d.get("n_gauges"), lambda why: SchemaError(
+            self.path, f"message at log_time {log_time}: field 'n_gauges': {why}", _STRAIN)) or self.n_gauges
         if self.n_gauges and g != self.n_gauges:
             raise GaugeCountError(self.path, f"message at log_time {log_time} (t = "
                                              f"{(b.start_ns - (self.time_origin_ns or 0)) * 1e-9:.6f}"
                                              f" s): field 'n_gauges' is {g}, metadata says "
                                              f"{self.n_gauges}", _STRAIN)
-        if g == 0 or x.size != b.n * g:
+        if g <= 0 or x.ndim != 1 or x.size != b.n * g:
             raise SchemaError(self.path, f"message at log_time {log_time}: field 'strain' has "
                                          f"{x.size} values, expected n_samples*n_gauges = "
                                          f"{b.n}*{g}", _STRAIN)
@@ -1318,7 +1719,6 @@ class StrainLog:
         T = self.period
         t0 = self.time_origin_ns
         g = self.n_gauges
-        sat = self.saturation_strain
         st.masked_nan = np.zeros(g, np.int64)
         st.masked_sat = np.zeros(g, np.int64)
         shaft = _ShaftTrack(SHAFT_MAX_GAP_S)
@@ -1386,6 +1786,10 @@ class StrainLog:
         if shaft.dropped:
             logger.warning("%s: /shaft: dropped %d duplicated or backward samples", self.path,
                            shaft.dropped)
+        st.shaft_damaged = shaft.damaged
+        if shaft.damaged:
+            logger.warning("%s: /shaft: dropped %d damaged samples (not finite or |speed| > %g rad/s)",
+                           self.path, shaft.damaged, MAX_SHAFT_SPEED_RAD_S)
 
     def _clean(self, t, x, prev_t, prev_x, st: _Stats, log_time):
         """Duplicates, backward time, gaps, jitter and masks for one /strain message.
@@ -1514,6 +1918,10 @@ class StrainLog:
         if st.period_mismatch is not None:
             out.append(f"/strain: messages with sample_period_s = {st.period_mismatch} differ "
                        f"from the nominal {T}")
+        if st.shaft_damaged:
+            out.append(f"/shaft: {st.shaft_damaged} damaged samples dropped (angle or speed not "
+                       f"finite, |speed| > {MAX_SHAFT_SPEED_RAD_S:g} rad/s or |angle| > "
+                       f"{MAX_SHAFT_ANGLE_RAD:g} rad)")
         if st.shaft_invalid:
             out.append(f"/shaft: shaft angle unknown for {st.shaft_invalid} strain samples "
                        f"(no shaft sample within {SHAFT_MAX_GAP_S} s)")
@@ -1524,7 +1932,7 @@ class StrainLog:
 # Tools
 # --------------------------------------------------------------------------------------------
 def log_info(path: str | os.PathLike, *, recover: bool = False,
-             validate_crcs: bool = False) -> dict:
+             validate_crcs: bool = True) -> dict:
     """Summary of a log as a JSON-ready dict.
 
     Keys include ``duration_s``, ``sample_rate_hz``, ``n_gauges``, ``n_samples`` (time samples
@@ -1532,7 +1940,8 @@ def log_info(path: str | os.PathLike, *, recover: bool = False,
     ``has_truth``, ``problems`` and everything else of :class:`LogInfo`. Missing ``/strain`` or
     ``/shaft`` is reported in ``problems`` rather than raised.
     """
-    with open_log(path, recover=recover, validate_crcs=validate_crcs, require=()) as log:
+    with open_log(path, recover=recover, validate_crcs=validate_crcs, require=(),
+                  require_metadata=False) as log:
         return log.info().to_dict()
 
 
@@ -1548,7 +1957,7 @@ def _csv_columns(topic: str, first: TopicBlock) -> list[str]:
 
 
 def export_topic_csv(path: str | os.PathLike, topic: str, out_csv: str | os.PathLike, *,
-                     recover: bool = False) -> int:
+                     recover: bool = False, validate_crcs: bool = True) -> int:
     """Write one topic as CSV (``t_s`` [s from the first strain sample] then the fields, SI).
 
     ``/truth/loads`` -> ``t_s,Fx,Fy,Fz,Mx,My``; ``/truth/displacement`` -> ``t_s,dx,dy,dz,gx,gy``;
@@ -1557,7 +1966,8 @@ def export_topic_csv(path: str | os.PathLike, topic: str, out_csv: str | os.Path
     Written to a temporary file and renamed atomically. Returns the number of rows.
     """
     out = Path(out_csv)
-    with open_log(path, recover=recover, require=()) as log:
+    with open_log(path, recover=recover, validate_crcs=validate_crcs, require=(),
+                  require_metadata=False) as log:
         rows = 0
         with AtomicFile(out, "w", newline="", inputs=(path,)) as af:
             f = af.file

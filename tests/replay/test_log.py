@@ -372,7 +372,7 @@ def test_crc_mismatch(tmp_path):
     data[pos + 7] ^= 0x40  # flip the exponent of one strain sample
     path.write_bytes(bytes(data))
     # without CRC validation the damage goes unnoticed
-    with open_log(path) as log:
+    with open_log(path, validate_crcs=False) as log:
         _, cat = read_all(log)
     assert cat["strain"][500, 2] != x[500, 2]
     with pytest.raises(CrcMismatchError, match=r"crc\.mcap.*CRC mismatch.*/strain"):
