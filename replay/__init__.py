@@ -47,7 +47,8 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     **_same(".formats._log", "open_log", "StrainLog", "StrainLogWriter", "LogMetadata", "Gauge", "Gap", "LogInfo",
             "TopicInfo", "StrainBlock", "TopicBlock", "RecoveryInfo", "log_info", "export_topic_csv",
             "DEFAULT_SATURATION_STRAIN", "LogError", "NotMcapError", "TruncatedLogError", "CorruptLogError",
-            "CrcMismatchError", "MissingTopicError", "SchemaError", "GaugeCountError", "TimestampError"),
+            "CrcMismatchError", "MissingTopicError", "SchemaError", "GaugeCountError", "TimestampError",
+            "MissingMetadataError", "TooFewSamplesError", "MAX_SHAFT_SPEED_RAD_S"),
     "STRAIN_LOG_METADATA_NAME": (".formats._log", "METADATA_NAME"),
     "STRAIN_UNITS": (".formats._log", "STRAIN_UNITS"),
     # sensor health; input protection
@@ -61,7 +62,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "strain_log_proto_text": (".formats._proto", "proto_text"),
     # estimate files
     **_same(".formats._estimates", "EstimateChunk", "EstimateWriter", "CsvEstimateWriter", "EstimateFileError",
-            "read_estimates"),
+            "read_estimates", "read_estimates_csv"),
     "ESTIMATE_METADATA_NAME": (".formats._estimates", "METADATA_NAME"),
     "ESTIMATE_PROTO_PACKAGE": (".formats._estimates", "PACKAGE"),
     "ESTIMATE_MESSAGES": (".formats._estimates", "MESSAGE_CLASSES"),
@@ -70,7 +71,7 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "estimate_descriptor_set": (".formats._estimates", "file_descriptor_set_bytes"),
     "estimate_proto_text": (".formats._estimates", "proto_text"),
     # writing files: temporary name, fsync, rename; the one JSON encoder
-    **_same(".formats._atomic", "AtomicFile", "atomic_write", "json_default"),
+    **_same(".formats._atomic", "AtomicFile", "atomic_write", "json_default", "remove_stale_partials"),
     # configuration
     **_same(".formats._config", "read_toml", "load_bearing", "load_instrumented_bearing", "as_instrumented"),
     # import of rig and vehicle data (CSV, MDF4)

@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         if e.errno not in _USER_ERRNO:
             raise
-        _error(args.command, f"{e.filename + ': ' if e.filename else ''}{e.strerror or e}")
+        _error(args.command, f"{str(e.filename) + ': ' if e.filename else ''}{e.strerror or e}"
+                             + ("" if e.filename else " (while writing the outputs; nothing was completed)"))
         return 2
 
 

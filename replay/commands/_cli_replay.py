@@ -42,6 +42,9 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--csv", help="estimates as CSV (t_s,Fx,...,sigma_Fx,...,nis,...; written atomically)")
     p.add_argument("--duration", type=float, default=None, help="replay only the first DURATION s")
     p.add_argument("--recover", action="store_true", help="skip damaged chunks of the log (logged)")
+    p.add_argument("--no-crc-check", action="store_true",
+                   help="do not check the chunks' CRCs (checked by default: a damaged chunk is an error, or "
+                   "skipped with --recover)")
     add_bearing_argument(p)
     p.add_argument("--allow-other-bearing", action="store_true",
                    help="estimate a log recorded for another bearing (name or content hash) than the one in use: "
@@ -107,15 +110,16 @@ def run(args) -> int:
                  for opt, out in (("--out", args.out), ("--csv", args.csv), ("--rrd", args.rrd))
                  for lab in (labels if opt != "--rrd" else labels[:1])])
     cfg = load_replay_config(args.config, args.shapes, args.calibration)
-    if args.recover or args.allow_other_bearing:
+    if args.recover or args.allow_other_bearing or args.no_crc_check:
         from dataclasses import replace
 
         cfg = replace(cfg, recover=cfg.recover or args.recover,
-                      allow_other_bearing=cfg.allow_other_bearing or args.allow_other_bearing)
+                      allow_other_bearing=cfg.allow_other_bearing or args.allow_other_bearing,
+                      validate_crcs=cfg.validate_crcs and not args.no_crc_check)
     cfg = with_bearing(cfg, args)
     check_log(path, cfg)  # a log of another bearing is refused before that bearing's models are derived
     ukf = build_ukf(cfg)
-    with open_log(path, recover=cfg.recover) as lg:
+    with open_log(path, recover=cfg.recover, validate_crcs=cfg.validate_crcs) as lg:
         t0_ns = lg.info().time_origin_ns or 0
     sha = file_sha256(path)
     results = []

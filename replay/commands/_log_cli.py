@@ -34,7 +34,8 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     info.add_argument("--recover", action="store_true",
                       help="read a truncated/unfinished or damaged file as far as possible")
     info.add_argument("--validate-crcs", action="store_true",
-                      help="check every chunk CRC (detects flipped bytes)")
+                      help="check every chunk CRC (the default now; kept for scripts)")
+    info.add_argument("--no-crc-check", action="store_true", help="do not check the CRCs (faster on huge logs)")
     add_bearing_argument(info)
     info.set_defaults(handler=cmd_log_info)
 
@@ -164,7 +165,7 @@ def cmd_log_info(args) -> int:
     from ..formats._log import LogError, log_info
 
     try:
-        d = log_info(args.file, recover=args.recover, validate_crcs=args.validate_crcs)
+        d = log_info(args.file, recover=args.recover, validate_crcs=not args.no_crc_check)
         d["health"] = _health(args)
     except LogError as exc:
         if getattr(args, "json", False):
@@ -181,24 +182,29 @@ def _health(args) -> dict:
     ``--bearing``, or the built-in HBU3 when the log says it is one."""
     from flexbearing.model import nominal_cage_ratio
 
-    from ..formats._health import UnusableLogError, check_health
-    from ..formats._log import open_log
+    from ..formats._health import check_health
+    from ..formats._log import LogError, open_log
 
-    with open_log(args.file, recover=args.recover) as lg:
+    try:
+        return _health_of(args, check_health, open_log, nominal_cage_ratio)
+    except LogError as e:  # what the reader said is among the problems already; the health is that it has none
+        return {"usable": False, "error": str(e), "warnings": [str(e)]}
+
+
+def _health_of(args, check_health, open_log, nominal_cage_ratio) -> dict:
+    with open_log(args.file, recover=args.recover, validate_crcs=not getattr(args, "no_crc_check", False),
+                  require=()) as lg:
         ib = None
         if getattr(args, "bearing", None) is not None:
             ib = instrumented(args)
         elif lg.metadata is not None and lg.metadata.bearing == "HBU3":
             ib = instrumented(args)
         rows = ib.bearing.rows if ib is not None else ()
-        try:
-            rep = check_health(lg, n_balls=tuple(r.n_balls for r in rows) or None,
-                               cage_ratio=tuple(nominal_cage_ratio(r) for r in rows) or None)
-        except UnusableLogError as e:
-            return {"usable": False, "error": str(e), "warnings": [str(e)]}
+        rep = check_health(lg, n_balls=tuple(r.n_balls for r in rows) or None,
+                           cage_ratio=tuple(nominal_cage_ratio(r) for r in rows) or None)
     out = {"usable": True, **rep.to_dict()}
-    if ib is None:
-        out["warnings"].append(f"{args.file}: shaft speed not checked against the strain: give --bearing FILE")
+    out["speed_check"] = ("the ball-pass line against the shaft speed" if ib is not None else
+                          "not made: the log is not of the built-in HBU3; give --bearing FILE")
     return out
 
 

@@ -452,6 +452,15 @@ def _read_columns(path, columns: list[str]) -> dict[str, np.ndarray]:
         raise CsvColumnError(f"{path}: cannot open: {exc.strerror or exc}") from None
     if not header:
         raise CsvColumnError(f"{path}: empty file, expected a header with columns {columns}")
+    with open(path, "rb") as f:  # a row cut by a killed writer keeps the right field count: its newline is missing
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - 1))
+        if size and f.read(1) != b"\n":
+            f.seek(0)
+            n_lines = f.read().count(b"\n") + 1
+            raise CsvColumnError(f"{path}: line {n_lines}: the last row is cut (no newline at its end): the file is "
+                                 f"incomplete")
     header = [h.strip() for h in header]
     for col in columns:
         if col not in header:

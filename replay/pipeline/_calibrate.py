@@ -36,7 +36,7 @@ def _gather(path: Path, config, ukf, stride: int, skip_s: float | None, progress
     from ..formats._log import open_log
     from ._pipeline import EstimateStream
 
-    with open_log(path, recover=config.recover) as lg:
+    with open_log(path, recover=config.recover, validate_crcs=config.validate_crcs) as lg:
         if "/truth/loads" not in {t.name for t in lg.topics}:
             raise ValueError(f"{path}: no /truth/loads topic: calibration needs the applied loads (the rig's "
                              f"load cells, or a simulated log's truth) on /truth/loads")

@@ -192,7 +192,7 @@ class EstimateStream:
         c0 = ukf.counters.copy()
         t_wall = time.perf_counter()
         t_filter = 0.0
-        with open_log(path, recover=config.recover) as lg:
+        with open_log(path, recover=config.recover, validate_crcs=config.validate_crcs) as lg:
             info = lg.info()
             meta = lg.metadata
             described = described_bearing(ukf, config)
@@ -442,7 +442,7 @@ def check_log(path, config: ReplayConfig) -> None:
     name or hash that differs (unless ``config.allow_other_bearing``) or gauges that disagree with the bearing's
     gauge layout; a :class:`ValueError` naming both. The estimators check again, and report the warnings."""
     ib = config.instrumented
-    with open_log(path, recover=config.recover) as lg:
+    with open_log(path, recover=config.recover, validate_crcs=config.validate_crcs) as lg:
         meta = lg.metadata
         meta.check_bearing(ib.bearing, path, config.allow_other_bearing)
         meta.check_layout(ib.gauges, path)

@@ -45,6 +45,8 @@ class ReplayConfig:
     theta: str = "table"
     #: Read the log in recovery mode (skip damaged chunks, logged).
     recover: bool = False
+    #: Check every chunk's CRC when the log is read (``--no-crc-check``: skip; docs/log-format.md#crcs).
+    validate_crcs: bool = True
     #: Estimate a log recorded for another bearing (name or content hash) than the one in use: a warning in
     #: the run's ``warnings`` instead of an error.
     allow_other_bearing: bool = False
@@ -104,9 +106,12 @@ def load_replay_config(path: str | Path | None, shapes: int | None = None,
     if shapes is not None:
         ukf = ukf.replace(shapes=int(shapes))
     rp = dict(d.get("replay", {}))
-    known = {"theta", "recover", "allow_other_bearing", "model_error_loads"}
+    known = {"theta", "recover", "validate_crcs", "allow_other_bearing", "model_error_loads"}
     if set(rp) - known:
         raise ConfigError(f"{path}: [replay]: unknown key(s) {sorted(set(rp) - known)}; known: {sorted(known)}")
+    for key in ("recover", "validate_crcs", "allow_other_bearing"):
+        if key in rp and not isinstance(rp[key], bool):
+            raise ConfigError(f"{path}: [replay] {key}: expected true or false, got {rp[key]!r}")
     if rp.get("theta", "table") not in ("table", "series"):
         raise ConfigError(f"{path}: [replay] theta must be 'table' or 'series', got {rp['theta']!r}")
     if "model_error_loads" in rp:
