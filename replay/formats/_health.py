@@ -46,6 +46,8 @@ STUCK_S = 0.01
 SPEED_TOL = 0.10
 #: Ball-pass line power over the spectrum's median needed to call the strain's speed clear [-].
 PROMINENCE = 20.0
+#: Width of the running median that gives the spectrum's floor around a line [bins].
+_FLOOR_BINS = 41
 #: Lowest ball-pass frequency searched [Hz]: below it the load's own variation dominates.
 F_MIN_HZ = 10.0
 #: Relative deviation of the measured sample interval from the metadata's that is warned [-].
@@ -61,7 +63,12 @@ def ball_pass_line(x: np.ndarray, fs: float) -> tuple[float, float]:
 
     ``x`` (n, G) finite strain of the usable gauges. Each gauge's spectrum is normalised before the sum so that
     a gauge in the load zone does not drown the others; the peak is refined by a parabola through the log
-    power of its three bins (Hann window). Prominence: peak over the median of the searched band.
+    power of its three bins (Hann window). Prominence: the line's power over the spectrum's floor around it (a
+    running median over 41 bins, so that the difference's f² tilt of the noise does not hide a low line).
+
+    The difference weights a line at f by f², so narrow ball pulses can make a harmonic the highest line: a
+    line at the peak's 1/m (m = 4, 3, 2; the lowest first) that is itself prominent and holds at least a tenth of
+    the power the difference leaves a fundamental (1/m² of the peak's) is taken as the fundamental instead.
     """
     if x.shape[0] < 64 or x.shape[1] == 0:
         return math.nan, 0.0
@@ -75,14 +82,29 @@ def ball_pass_line(x: np.ndarray, fs: float) -> tuple[float, float]:
     tot = S[band].sum(0)
     tot[tot <= 0] = 1.0
     s = (S / tot).sum(1)
-    k = int(np.argmax(np.where(band, s, -1.0)))
-    med = float(np.median(s[band]))
-    prom = float(s[k] / med) if med > 0 else 0.0
+    # the floor around each bin (the difference tilts white noise by f²): a line is judged against its neighbours
+    from scipy.ndimage import median_filter
+
+    floor = median_filter(s, size=_FLOOR_BINS, mode="nearest")
+    floor[floor <= 0] = np.inf
+    r = np.where(band, s / floor, 0.0)
+    k = int(np.argmax(r))
+    df = float(f[1] - f[0])
+    for m in (4, 3, 2):  # the subharmonic check of the docstring
+        c = int(round(f[k] / m / df))
+        lo, hi = max(c - 2, 0), min(c + 3, s.size)
+        if hi <= lo or f[c] <= F_MIN_HZ:
+            continue
+        j = lo + int(np.argmax(r[lo:hi]))
+        if r[j] >= PROMINENCE and s[j] >= 0.1 * s[k] / m**2:
+            k = j
+            break
+    prom = float(r[k])
     if 0 < k < s.size - 1 and s[k - 1] > 0 and s[k + 1] > 0:
         a, b, c = np.log(s[k - 1]), np.log(s[k]), np.log(s[k + 1])
         den = a - 2 * b + c
         off = 0.5 * (a - c) / den if den < 0 else 0.0
-        return float(f[k] + off * (f[1] - f[0])), prom
+        return float(f[k] + off * df), prom
     return float(f[k]), prom
 
 
@@ -244,7 +266,12 @@ def _speed_check(log, rep: HealthReport, x, w, fs, Z, rho) -> None:
     if not math.isfinite(shaft):
         return
     f_shaft = k * abs(shaft) / (2 * math.pi)
-    if np.all(np.abs(f_shaft - f) > SPEED_TOL * f):
+    agree = np.abs(f_shaft - f) <= SPEED_TOL * f
+    # a fundamental below the searched band: the line found may be its harmonic
+    low = (f_shaft > 0) & (f_shaft < F_MIN_HZ)
+    ratio = np.where(low, f / np.where(low, f_shaft, 1.0), 0.0)
+    agree |= low & (np.abs(ratio - np.round(ratio)) <= SPEED_TOL * np.round(ratio)) & (np.round(ratio) >= 2)
+    if not agree.any():
         rep.track_speed_from_strain = same
         what = (f"the strain implies |speed| = {abs(implied):.4g} rad/s): the cage is tracked from the strain's speed"
                 if same else "the rows' ball-pass lines differ, so the strain's speed is ambiguous): check /shaft")

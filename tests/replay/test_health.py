@@ -83,6 +83,13 @@ def test_ball_pass_line_of_a_synthetic_ripple():
         + 1e-6 * rng.standard_normal((t.size, 4))
     f, prom = ball_pass_line(x, fs)
     assert f == pytest.approx(f0, abs=0.1) and prom > 100
+    # narrow ball pulses at a low speed: their harmonics (weighted by f² in the difference) are not taken for
+    # the ball pass, nor is the difference's blue noise
+    for fb, width in ((30.0, 0.05), (15.0, 0.03)):
+        pulse = np.exp(-((((t * fb) % 1.0) - 0.5) / width) ** 2)
+        x = 5e-6 * pulse[:, None] * np.array([1.0, 0.5, 0.8, 0.3]) + 1e-6 * rng.standard_normal((t.size, 4))
+        f, prom = ball_pass_line(x, fs)
+        assert f == pytest.approx(fb, abs=0.2) and prom > 20, (fb, f, prom)
     f, prom = ball_pass_line(1e-6 * rng.standard_normal((2000, 4)), fs)
     assert prom < 20  # white noise has no line
 
