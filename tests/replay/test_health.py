@@ -199,3 +199,12 @@ def test_log_info_reports_health(logs, capsys):
     assert main(["log", "info", str(logs["zero"]), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["health"]["usable"] is False and "no usable signal" in d["warnings"][0]
+
+
+def test_calibrate_refuses_loads_that_do_not_vary(tmp_path, fe_cache):
+    """rig-case-1 holds one load: no fit can tell a gauge's gain from its place and the preload."""
+    out = tmp_path / "cal.toml"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["calibrate", str(CLEAN), "--out", str(out)]) == 2
+    assert "the applied loads hardly vary" in err.getvalue() and not out.exists()
