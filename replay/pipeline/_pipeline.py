@@ -203,6 +203,8 @@ class EstimateStream:
                     self.warnings.append(other)
             meta.check_layout(ukf.measurement.strain.layout, path)
             period = self.period = 1.0 / meta.sample_rate_hz
+            lg.require_samples(int(math.ceil(cfg.acquire_s / period)) + 1,
+                               f"the acquisition ({cfg.acquire_s:g} s, [ukf] acquire_s)")
             topics = {t.name for t in lg.topics}
             has_truth = "/truth/loads" in topics
             truth_l = _truth_stream(lg, "/truth/loads", _LOAD_KEYS) if has_truth else None

@@ -208,3 +208,10 @@ def test_calibrate_refuses_loads_that_do_not_vary(tmp_path, fe_cache):
     with contextlib.redirect_stderr(err):
         assert main(["calibrate", str(CLEAN), "--out", str(out)]) == 2
     assert "the applied loads hardly vary" in err.getvalue() and not out.exists()
+
+
+def test_a_log_shorter_than_the_acquisition_is_refused(tmp_path, fe_cache):
+    one = damage.rewrite(CLEAN, tmp_path / "one.mcap", t_end=0.0004)
+    code, _, err = _replay(one, "--out", tmp_path / "est.mcap")
+    assert code == 2 and "1 strain sample per gauge" in err and "needs at least 61" in err
+    assert not (tmp_path / "est.mcap").exists()
