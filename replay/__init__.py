@@ -71,7 +71,8 @@ _EXPORTS: dict[str, tuple[str, str]] = {
     "estimate_descriptor_set": (".formats._estimates", "file_descriptor_set_bytes"),
     "estimate_proto_text": (".formats._estimates", "proto_text"),
     # writing files: temporary name, fsync, rename; the one JSON encoder
-    **_same(".formats._atomic", "AtomicFile", "atomic_write", "json_default", "remove_stale_partials"),
+    **_same(".formats._atomic", "AtomicFile", "atomic_write", "json_default", "remove_stale_partials",
+            "partial_prefix"),
     # configuration
     **_same(".formats._config", "read_toml", "load_bearing", "load_instrumented_bearing", "as_instrumented"),
     # import of rig and vehicle data (CSV, MDF4)

@@ -21,9 +21,8 @@ from mcap.writer import CompressionType, Writer
 
 from flexbearing.replay import (
     AtomicFile, CrcMismatchError, CsvEstimateWriter, EstimateChunk, EstimateFileError, Gauge,
-    LogError, LogMetadata, SchemaError, StrainLogWriter, log_info, open_log)
-from flexbearing.replay.formats import (
-    MissingMetadataError, TooFewSamplesError, partial_prefix, read_estimates_csv, remove_stale_partials)
+    LogError, LogMetadata, MissingMetadataError, SchemaError, StrainLogWriter, TooFewSamplesError, log_info,
+    open_log, partial_prefix, read_estimates_csv, remove_stale_partials)
 
 FS = 2000.0
 T = 1.0 / FS
