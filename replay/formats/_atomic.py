@@ -129,14 +129,10 @@ def _usual_mode() -> int:
 def _refuse_inputs(path: Path, inputs: Iterable) -> None:
     """Raise ValueError if ``path`` is one of ``inputs``: renaming onto a file still being read (or read
     from) would destroy the input."""
+    from ._paths import same_file
+
     for inp in inputs:
-        if inp is None:
-            continue
-        try:
-            same = os.path.samefile(path, inp)  # also catches hard links
-        except OSError:  # one of them does not exist
-            same = path.resolve() == Path(inp).resolve()
-        if same:
+        if inp is not None and same_file(path, Path(inp)):
             raise ValueError(f"{path}: is the input file {inp}; write the output to another path")
 
 

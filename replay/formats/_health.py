@@ -32,7 +32,8 @@ import numpy as np
 
 from ._log import LogError
 
-__all__ = ["GaugeMonitor", "HealthReport", "StrainSpeed", "UnusableLogError", "check_health", "ball_pass_line"]
+__all__ = ["GaugeMonitor", "HealthReport", "StrainSpeed", "UnusableLogError", "ball_pass_line", "check_health",
+           "gauge_label"]
 
 #: Peak-to-peak below which a gauge is flat whatever the others do [m/m] (0.001 microstrain: no real gauge
 #: with its amplifier noise is this quiet).
@@ -141,10 +142,14 @@ class HealthReport:
                 "window_s": [num(v) for v in self.window], "warnings": list(self.warnings)}
 
 
-def _gauge_name(log, g: int) -> str:
-    gs = getattr(getattr(log, "metadata", None), "gauges", None) or ()
-    name = getattr(gs[g], "name", "") if g < len(gs) else ""
+def gauge_label(names, g: int) -> str:
+    """``gauge 3 (outboard@270)``: the index the outputs use and the log's own name for the gauge."""
+    name = names[g] if g < len(names) else ""
     return f"gauge {g}" + (f" ({name})" if name and name != f"g{g}" else "")
+
+
+def _gauge_name(log, g: int) -> str:
+    return gauge_label([gg.name for gg in (getattr(getattr(log, "metadata", None), "gauges", None) or ())], g)
 
 
 def check_health(log, *, n_balls: int | None = None, cage_ratio: float | None = None,
@@ -283,13 +288,14 @@ def _speed_check(log, rep: HealthReport, x, w, fs, Z, rho) -> None:
 class GaugeMonitor:
     """Stuck gauges during a run: a gauge repeating one value exactly for ``stuck_s`` is masked from the start of
     that run until its value changes again (module docstring). ``initial``: gauges masked from the start
-    (:attr:`HealthReport.flat_gauges`). :meth:`mask` returns the block's extra mask (n, G)."""
+    (:attr:`HealthReport.flat_gauges`); ``names``: the log's gauge names, for the warnings. :meth:`mask` returns
+    the block's extra mask (n, G)."""
 
-    def __init__(self, n_gauges: int, fs: float, initial=(), source: str = "", gauge_name=None):
+    def __init__(self, n_gauges: int, fs: float, initial=(), source: str = "", names=()):
         self.G = n_gauges
         self.N = max(int(round(STUCK_S * fs)), 8)
         self.source = source
-        self.name = gauge_name or (lambda g: f"gauge {g}")
+        self.name = lambda g: gauge_label(names, g)
         self.last = np.full(n_gauges, np.nan)
         self.run = np.zeros(n_gauges, np.int64)
         self.initial = np.zeros(n_gauges, bool)

@@ -29,7 +29,8 @@ def _key(p: Path) -> tuple:
         return ("path", os.path.normcase(os.path.realpath(p)))
 
 
-def _same(a: Path, b: Path) -> bool:
+def same_file(a: Path, b: Path) -> bool:
+    """One file: the same (device, inode) when both exist (hard links too), else the same resolved path."""
     return _key(a) == _key(b) or os.path.realpath(a) == os.path.realpath(b)
 
 
@@ -63,11 +64,11 @@ def check_paths(inputs: Iterable[tuple[str, object]], outputs: Iterable[tuple[st
     dirs = [(lab, Path(p)) for lab, p in folders if p is not None]
     for lab, p in outs + dirs:
         for ilab, ip in ins:
-            if _same(p, ip):
+            if same_file(p, ip):
                 raise OutputPathError(f"{lab} {p}: is the input {ilab} {ip}; write the output to another path")
     for i, (lab, p) in enumerate(outs):
         for lab2, p2 in outs[i + 1:]:
-            if _same(p, p2):
+            if same_file(p, p2):
                 raise OutputPathError(f"{lab} and {lab2} both name {p}: give each output its own path")
     for lab, p in outs:
         if p.is_dir():

@@ -88,9 +88,10 @@ def _check_fit_data(data, paths, ukf) -> None:
     share = data.valid.mean(axis=0)
     bad = np.flatnonzero(share < MIN_GAUGE_SHARE)
     if bad.size:
-        names = ukf.measurement.strain.layout.names if hasattr(ukf.measurement.strain.layout, "names") else None
-        what = ", ".join(f"gauge {g}" + (f" ({names[g]})" if names else "") + f" usable in {100 * share[g]:.0f} %"
-                         for g in bad)
+        from ..formats._health import gauge_label
+
+        names = ukf.measurement.strain.layout.names
+        what = ", ".join(f"{gauge_label(names, g)} usable in {100 * share[g]:.0f} %" for g in bad)
         raise ValueError(f"{where}: {what} of the calibration samples (see the replay's warnings: stuck, dead or "
                          f"saturated): its gain and place cannot be fitted; repair the gauge and record again")
     F = data.loads

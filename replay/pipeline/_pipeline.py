@@ -216,9 +216,8 @@ class EstimateStream:
             for w in health.warnings:
                 _log.warning("%s", w)
                 self.warnings.append(w)
-            names = [g.name for g in meta.gauges]
             monitor = GaugeMonitor(ukf.n_gauges, meta.sample_rate_hz, health.flat_gauges, str(path),
-                                   lambda g: f"gauge {g}" + (f" ({names[g]})" if g < len(names) else ""))
+                                   [g.name for g in meta.gauges])
             strain_speed = (StrainSpeed(health, meta.sample_rate_hz, rows[0].n_balls, float(ukf.rho[0]),
                                         usable=~np.isin(np.arange(ukf.n_gauges),
                                                         health.flat_gauges + health.dead_gauges))
