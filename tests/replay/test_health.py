@@ -215,3 +215,14 @@ def test_a_log_shorter_than_the_acquisition_is_refused(tmp_path, fe_cache):
     code, _, err = _replay(one, "--out", tmp_path / "est.mcap")
     assert code == 2 and "1 strain sample per gauge" in err and "needs at least 61" in err
     assert not (tmp_path / "est.mcap").exists()
+
+
+def test_calibrate_refuses_a_gauge_it_cannot_fit(tmp_path, fe_cache):
+    """A gauge stuck through the calibration run is masked in every sample: its gain and place have no data."""
+    log = damage.rewrite(REC / "calibration.mcap", tmp_path / "cal-stuck.mcap", strain=_stuck)
+    out = tmp_path / "cal.toml"
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["calibrate", str(log), "--out", str(out)]) == 2
+    assert "gauge 3 (outboard@270) usable in 0 % of the calibration samples" in err.getvalue()
+    assert not out.exists()
