@@ -21,7 +21,8 @@ b = bytearray(open(src,'rb').read()); b[len(b)//3] ^= 0x10; open(d+"flip.mcap",'
 PY
 cp recordings/rig-case-1.mcap $P/in.mcap
 run() { echo "\$ flexbearing $*"; flexbearing "$@" > $P/out.txt 2> $P/err.txt; c=$?; grep -v "^flexbearing: WARNING" $P/err.txt | head -2; echo "  -> exit $c"; }
-acc() {  # the RMSE after the burn-in [N, N m] and the warnings of a replay echo "\$ flexbearing $* --json"; flexbearing "$@" --json 2>/dev/null | python -c "
+# acc: the RMSE after the burn-in [N, N m] and the warnings of a replay
+acc() { echo "\$ flexbearing $* --json"; flexbearing "$@" --json 2>/dev/null | python -c "
 import json,sys; d=json.load(sys.stdin); a=d['accuracy']
 print('  RMSE', {k:round(v['rmse']) for k,v in a.items()}); print('  warnings', d['warnings'])"; }
 run replay $P/in.mcap --out $P/in.mcap
